@@ -1,0 +1,1 @@
+"""GNSS input: fixes, and the UBX stream from a u-blox receiver."""

@@ -1,0 +1,126 @@
+"""The WGS-84 earth model for local-level NED navigation (Groves 2013, ch. 2.4 and 2.4.7).
+
+Positions are geodetic ``(lat_rad, lon_rad, h_m)`` with ellipsoidal height.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+Array = np.ndarray
+
+A_M = 6378137.0  # WGS-84 semi-major axis
+F = 1.0 / 298.257223563  # flattening
+E2 = F * (2.0 - F)  # first eccentricity squared
+B_M = A_M * (1.0 - F)
+OMEGA_IE = 7.2921151467e-5  # earth rotation rate, rad/s
+GM = 3.986004418e14  # m^3/s^2
+
+# Somigliana normal gravity constants (Groves eq. 2.134)
+_G_EQ = 9.7803253359
+_K_SOMIGLIANA = 1.931853e-3
+
+
+def radii(lat_rad: float) -> tuple[float, float]:
+    """Meridian (R_M, north-south) and transverse (R_N, east-west) radii of curvature (Groves 2.105-2.106)."""
+    s2 = np.sin(lat_rad) ** 2
+    w = np.sqrt(1.0 - E2 * s2)
+    R_N = A_M / w
+    R_M = A_M * (1.0 - E2) / (w * w * w)
+    return R_M, R_N
+
+
+def normal_gravity(lat_rad: float, h_m: float) -> float:
+    """Magnitude of normal gravity at latitude and height (Somigliana + free-air, Groves 2.134/2.139)."""
+    s2 = np.sin(lat_rad) ** 2
+    g0 = _G_EQ * (1.0 + _K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2 * s2)
+    m = OMEGA_IE**2 * A_M**2 * B_M / GM
+    return g0 * (1.0 - 2.0 / A_M * (1.0 + F + m - 2.0 * F * s2) * h_m + 3.0 * h_m * h_m / (A_M * A_M))
+
+
+def gravity_n(lat_rad: float, h_m: float) -> Array:
+    """Gravity vector in NED (down positive), ignoring the small north deflection."""
+    return np.array([0.0, 0.0, normal_gravity(lat_rad, h_m)])
+
+
+def omega_ie_n(lat_rad: float) -> Array:
+    """Earth rotation rate resolved in NED (Groves 2.123)."""
+    return np.array([OMEGA_IE * np.cos(lat_rad), 0.0, -OMEGA_IE * np.sin(lat_rad)])
+
+
+def omega_en_n(lat_rad: float, h_m: float, v_n: Array) -> Array:
+    """Transport rate of the NED frame over the ellipsoid (Groves 5.44)."""
+    R_M, R_N = radii(lat_rad)
+    return np.array(
+        [
+            v_n[1] / (R_N + h_m),
+            -v_n[0] / (R_M + h_m),
+            -v_n[1] * np.tan(lat_rad) / (R_N + h_m),
+        ]
+    )
+
+
+def llh_to_ecef(llh: Array) -> Array:
+    lat, lon, h = llh
+    _, R_N = radii(lat)
+    return np.array(
+        [
+            (R_N + h) * np.cos(lat) * np.cos(lon),
+            (R_N + h) * np.cos(lat) * np.sin(lon),
+            (R_N * (1.0 - E2) + h) * np.sin(lat),
+        ]
+    )
+
+
+def ecef_to_llh(r_e: Array) -> Array:
+    """Geodetic position from ECEF (iterative, converges to < 1 mm in a few steps)."""
+    x, y, z = r_e
+    lon = np.arctan2(y, x)
+    p = np.hypot(x, y)
+    lat = np.arctan2(z, p * (1.0 - E2))
+    h = 0.0
+    for _ in range(6):
+        _, R_N = radii(lat)
+        h = p / np.cos(lat) - R_N
+        lat = np.arctan2(z, p * (1.0 - E2 * R_N / (R_N + h)))
+    return np.array([lat, lon, h])
+
+
+def C_ne(lat_rad: float, lon_rad: float) -> Array:
+    """DCM mapping NED vectors to ECEF: ``x_e = C_ne @ x_n`` (Groves 2.150 transposed)."""
+    sl, cl, so, co = np.sin(lat_rad), np.cos(lat_rad), np.sin(lon_rad), np.cos(lon_rad)
+    return np.array(
+        [
+            [-sl * co, -so, -cl * co],
+            [-sl * so, co, -cl * so],
+            [cl, 0.0, -sl],
+        ]
+    )
+
+
+def llh_to_ned(llh: Array, llh0: Array) -> Array:
+    """NED offset of ``llh`` (one point, or an (N, 3) array) from the origin ``llh0``, exact (via ECEF)."""
+    llh = np.asarray(llh, dtype=float)
+    single = llh.ndim == 1
+    pts = np.atleast_2d(llh)
+    r0 = llh_to_ecef(np.asarray(llh0, dtype=float))
+    C = C_ne(llh0[0], llh0[1])
+    out = np.array([C.T @ (llh_to_ecef(p) - r0) for p in pts])
+    return out[0] if single else out
+
+
+def ned_to_llh(ned: Array, llh0: Array) -> Array:
+    """Geodetic position of the NED offset ``ned`` (one point or (N, 3)) from ``llh0``."""
+    ned = np.asarray(ned, dtype=float)
+    single = ned.ndim == 1
+    pts = np.atleast_2d(ned)
+    r0 = llh_to_ecef(np.asarray(llh0, dtype=float))
+    C = C_ne(llh0[0], llh0[1])
+    out = np.array([ecef_to_llh(r0 + C @ p) for p in pts])
+    return out[0] if single else out
+
+
+def dr_to_dllh(lat_rad: float, h_m: float) -> Array:
+    """Diagonal matrix D^-1 with d(lat, lon, h) = D^-1 @ d(north, east, down) (Groves 2.119, local)."""
+    R_M, R_N = radii(lat_rad)
+    return np.diag([1.0 / (R_M + h_m), 1.0 / ((R_N + h_m) * np.cos(lat_rad)), -1.0])
