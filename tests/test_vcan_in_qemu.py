@@ -42,8 +42,8 @@ def test_vcan_tests_pass_on_a_real_vcan0() -> None:
         pytest.skip("already inside the vcan guest: not booting another one")
     reason = _tool().cannot_prepare_reason()
     if reason is not None:
-        if os.environ.get("ODONETD_VCAN_REQUIRE") == "1":
-            pytest.fail(f"ODONETD_VCAN_REQUIRE=1 but {reason}")
+        if os.environ.get("ODONETD_VCAN_REQUIRE") == "1" or os.environ.get("CI") == "true":
+            pytest.fail(f"CI (or ODONETD_VCAN_REQUIRE=1) needs the vcan test, but {reason}")
         pytest.skip(reason)
     python = REPO / ".venv" / "bin" / "python"
     python_arg = ".venv/bin/python" if python.exists() else sys.executable
