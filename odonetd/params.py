@@ -64,11 +64,24 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _refuse(source: str, key: str, value: Any, reason: str) -> ConfigError:
-    shown = repr(value)
+def _show(value: Any) -> str:
+    """A short one-line repr (a huge integer's repr raises ValueError in Python >= 3.11)."""
+    try:
+        shown = repr(value)
+    except ValueError:
+        shown = f"<integer of {value.bit_length()} bits>" if isinstance(value, int) else f"<{type(value).__name__}>"
     if len(shown) > 80:
         shown = shown[:77] + "..."
-    return ConfigError(f"{source}: key '{key}': value {shown} {reason}")
+    return shown
+
+
+def _one_line(text: str) -> str:
+    """``text`` with control characters escaped, so that an error message stays one line."""
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
+
+
+def _refuse(source: str, key: str, value: Any, reason: str) -> ConfigError:
+    return ConfigError(f"{source}: key '{_one_line(key)}': value {_show(value)} {reason}")
 
 
 def _convert(tp: Any, value: Any, meta: Mapping[str, Any], source: str, key: str) -> Any:
@@ -86,7 +99,8 @@ def _convert(tp: Any, value: Any, meta: Mapping[str, Any], source: str, key: str
         raise TypeError(f"config field {key}: unions other than Optional are not supported")
 
     if origin is Literal:
-        if value not in args:
+        # compare the type too: True == 1 and 1.0 == 1, but neither is the choice 1
+        if not any(type(value) is type(a) and value == a for a in args):
             raise _refuse(source, key, value, f"is not {_type_name(tp)}")
         return value
 
@@ -104,6 +118,8 @@ def _convert(tp: Any, value: Any, meta: Mapping[str, Any], source: str, key: str
         )
 
     if dataclasses.is_dataclass(tp):
+        if value is None:  # an empty section in YAML ("imu:" with every key commented out)
+            value = {}
         if not isinstance(value, Mapping):
             raise _refuse(source, key, value, "is not a mapping (a section)")
         return build(tp, value, source=source, prefix=key)
@@ -122,7 +138,10 @@ def _convert(tp: Any, value: Any, meta: Mapping[str, Any], source: str, key: str
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise _refuse(source, key, value, "is not a number")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range
+            raise _refuse(source, key, value, "is not a finite number") from None
         if not math.isfinite(value):
             raise _refuse(source, key, value, "is not a finite number")
         _check_range(value, meta, source, key)
@@ -134,11 +153,16 @@ def _convert(tp: Any, value: Any, meta: Mapping[str, Any], source: str, key: str
         return value
 
     if tp is Path:
-        if not isinstance(value, (str, Path)) or str(value) == "":
+        if not isinstance(value, (str, Path)) or str(value) == "" or "\0" in str(value):
             raise _refuse(source, key, value, "is not a path")
         path = Path(value)
-        if meta.get("must_exist") and not path.exists():
-            raise _refuse(source, key, str(value), "names a file that does not exist")
+        if meta.get("must_exist"):
+            try:
+                exists = path.exists()
+            except (OSError, ValueError):  # a NUL byte, a name too long for the file system
+                exists = False
+            if not exists:
+                raise _refuse(source, key, str(value), "names a file that does not exist")
         return path
 
     raise TypeError(f"config field {key}: unsupported type {tp!r}")
@@ -168,14 +192,20 @@ def build(cls: type[T], mapping: Mapping[str, Any] | None, *, source: str = "<co
     for k in mapping:
         if k not in fields:
             known = ", ".join(sorted(fields))
-            raise ConfigError(f"{source}: unknown key '{_join(prefix, str(k))}' (known here: {known})")
+            name = k if isinstance(k, str) else _show(k)
+            raise ConfigError(f"{source}: unknown key '{_one_line(_join(prefix, name))}' (known here: {known})")
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         if name in mapping:
             kwargs[name] = _convert(hints[name], mapping[name], f.metadata, source, _join(prefix, name))
         elif f.default is not _MISSING and f.metadata.get("must_exist"):
             kwargs[name] = _convert(hints[name], f.default, f.metadata, source, _join(prefix, name))
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except ValueError as err:  # a cross-field check in the section's __post_init__
+        raise ConfigError(f"{source}: section '{prefix or '<top>'}': {_one_line(str(err))}") from None
 
 
 def _join(prefix: str, name: str) -> str:
