@@ -1,0 +1,630 @@
+"""The processing core: input bytes in, CAN frames out. Synchronous, deterministic, no asyncio.
+
+One object shared by the daemon, ``odonetd replay``, the evaluation and the benchmarks::
+
+    core = ProcessingCore(cfg, model, saved=persisted_nav_state)
+    outputs = core.feed("imu", chunk, t_rx)      # or "gnss"; -> list[OutFrame | SerialOut]
+    outputs += core.tick(t_rx)                   # timeouts while an input is silent
+
+Pipeline, per input (the numbers are the order of the steps):
+
+IMU bytes -> (1) :class:`firmware_protocol.imu_link.FrameDecoder` -> IMU_SAMPLE / PPS_SYNC /
+DEVICE_INFO -> (2) :class:`odonetd.timesync.TimeSync` maps the firmware clock to GPS time ->
+(3) the navigator (:class:`odonetd.nav.navigator.Navigator`) propagates the INS at the IMU rate
+and applies what is due (GNSS, NHC, pseudo-odometer, ZUPT/ZARU, with gating) -> (4) the sample is
+cleaned with the filter's current biases and mounting (:func:`odonetd.speed.cleaning.compensate`)
+-> (5) the ring window + OdoNet + post-filter + zero-velocity test
+(:class:`odonetd.speed.pseudo_odometer.PseudoOdometer`) -> (6) the filtered network speed goes
+to the navigator as the pseudo-odometer measurement and the standstill flag as its ZUPT/ZARU
+switch -> (7) at the configured rates: the speed frame (the filter's forward speed at the wheel
+point, its std from the covariance, flags), the status and pseudo-odometer frames, or CCVS1,
+encoded by :mod:`firmware_protocol.can_frames`; optionally UBX-ESF-MEAS.
+
+GNSS bytes -> :class:`odonetd.gnss.ubx_stream.UbxFramer` -> pyubx2 (NAV and ACK classes only) ->
+:class:`odonetd.gnss.ubx_fix.UbxFixAssembler`
+-> GnssFix on GPS time -> time sync (receiver time) and the navigator.
+
+Time base: every output is stamped with navigation time (GPS seconds once synchronised) and
+nothing inside reads a clock: the same input bytes with the same receive times give the same
+output bits. The navigator only starts once time is synchronised to PPS, or after
+``core.sync_wait_s`` of coarse time (flagged degraded); when the time mapping is re-based (a
+clock jump, PPS arriving after coarse time) it restarts from its own persisted state.
+
+Flags of the speed frame:
+
+- ``valid``: the filter is aligned, its speed std is under ``core.invalid_sd_mps`` and the IMU is
+  fresh; before the filter is up (``core.output_before_nav``), the network speed is sent valid and
+  degraded when a mounting is known, since it is then the best speed there is.
+- ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
+- ``zero_velocity``: the standstill detector's flag (the navigator's ZUPT switch).
+- ``degraded``: time not synchronised to PPS (coarse or unsynced), std above
+  ``core.degraded_sd_mps``, an IMU fault (status bits, NaN, gap, clock jump) or a filter restart
+  within ``core.fault_hold_s``, or an IMU whose reported rate is not the model's.
+- ``latency_ms``: receive-path latency of the IMU sample above its lower envelope (see
+  :meth:`odonetd.timesync.TimeSync.rx_latency_s`); the fixed part of the serial latency is not
+  observable and is not included.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+
+from firmware_protocol import can_frames as cf
+from firmware_protocol.imu_link import DeviceInfo, FrameDecoder, ImuSample, ImuStatus, PpsSync
+from firmware_protocol.ubx_esf import encode_esf_meas_speed
+from odonetd.config import Config, check_private_file
+from odonetd.gnss.fix import FixType, GnssFix
+from odonetd.gnss.ubx_fix import UbxFixAssembler
+from odonetd.gnss.ubx_stream import UbxFramer, UbxParseError, parse_frame
+from odonetd.health import Health
+from odonetd.io.can_output import OutFrame
+from odonetd.nav.navigator import FusionMode, Navigator, NavSolution, PersistedNavState
+from odonetd.speed.cleaning import compensate
+from odonetd.speed.pseudo_odometer import PseudoOdometer, PseudoOdoOutput
+from odonetd.timesync import COARSE, GOOD_STATES, SYNCED, TimeSync
+
+log = logging.getLogger("odonetd.core")
+
+_SAT_BITS = (
+    ImuStatus.GYRO_SAT_X | ImuStatus.GYRO_SAT_Y | ImuStatus.GYRO_SAT_Z
+    | ImuStatus.ACCEL_SAT_X | ImuStatus.ACCEL_SAT_Y | ImuStatus.ACCEL_SAT_Z
+)
+_FAULT_BITS = ImuStatus.GYRO_SELF_TEST_FAIL | ImuStatus.ACCEL_SELF_TEST_FAIL | ImuStatus.SENSOR_ERROR
+
+# Decoder counters that are input errors (the rest are informational).
+_IMU_ERRORS = ("bad_checksum", "bad_length", "unknown_type", "bad_version", "duplicate", "out_of_order",
+               "time_backwards", "sequence_gap")
+_UBX_ERRORS = ("bad_checksum", "bad_length", "parse_errors")
+_UBX_PARSED_CLASSES = (0x01, 0x05)  # NAV, ACK
+
+
+class SpeedPredictor(Protocol):
+    def predict(self, window: np.ndarray) -> float: ...
+
+
+@dataclass(frozen=True)
+class SerialOut:
+    """Bytes for a serial output (UBX-ESF-MEAS to a dead-reckoning receiver)."""
+
+    t_s: float
+    data: bytes
+    name: str = "esf-meas"
+
+
+Output = OutFrame | SerialOut
+
+
+@dataclass(frozen=True)
+class CoreSample:
+    """What the core did with one IMU sample (for the evaluation and the tests)."""
+
+    t_s: float
+    time_state: str
+    solution: NavSolution | None
+    pseudo: PseudoOdoOutput | None  # the network output of this sample, if any
+    speed: cf.SpeedFrame | None  # the speed frame sent at this sample, if any
+    C_bv: np.ndarray
+
+
+def load_model(cfg: Config, config_dir: Path | None = None):
+    """Load and verify the OdoNet model named by ``cfg.speed.model`` (ModelError / ConfigError).
+
+    Relative paths are tried next to the config file, then in the source tree (the repository
+    root of an editable install). The files must not be writable by other users.
+    """
+    from odonetd.speed.model import OdoNetModel
+
+    mc = cfg.speed.model
+    onnx = resolve_path(mc.onnx_path, config_dir)
+    card = resolve_path(mc.card_path, config_dir)
+    for p, what in ((onnx, "model file"), (card, "model card")):
+        if p.exists():
+            check_private_file(p, what)
+    return OdoNetModel.load(onnx, card, mc)
+
+
+def resolve_path(path: Path, config_dir: Path | None = None) -> Path:
+    path = Path(path)
+    if path.is_absolute():
+        return path
+    candidates = []
+    if config_dir is not None:
+        candidates.append(Path(config_dir) / path)
+    candidates.append(Path(__file__).resolve().parents[1] / path)
+    candidates.append(Path.cwd() / path)
+    for c in candidates:
+        if c.exists():
+            return c
+    return candidates[0]
+
+
+def saved_nav_state(state: dict | None, source: str = "<state>") -> tuple[PersistedNavState | None, str | None]:
+    """A persisted-state mapping (from :mod:`odonetd.persist`) as the navigator's initial state."""
+    if not state:
+        return None, None
+    try:
+        return PersistedNavState.from_dict(dict(state), source), None
+    except (ValueError, TypeError) as exc:
+        return None, f"{source}: refused: {exc}"
+
+
+@dataclass
+class _Schedule:
+    """Slots at multiples of ``period`` on the navigation time base."""
+
+    period: float
+    next_t: float | None = None
+
+    def due(self, t: float) -> bool:
+        if self.next_t is None:
+            self.next_t = math.ceil(t / self.period - 0.25) * self.period
+        if t + 0.25 * self.period >= self.next_t:
+            self.next_t += self.period
+            if self.next_t < t:  # jumped far ahead (gap): realign
+                self.next_t = math.ceil(t / self.period + 0.75) * self.period
+            return True
+        return False
+
+    def reset(self) -> None:
+        self.next_t = None
+
+
+@dataclass
+class _Counters:
+    fault_until: float = -math.inf
+    last_imu_t: float | None = None
+    last_imu_rx: float | None = None
+    last_gnss_rx: float | None = None
+    last_fix: GnssFix | None = None
+    coarse_since_rx: float | None = None
+    rate_mismatch: bool = False
+    latency_s: float | None = None
+    pvt_rx: dict = field(default_factory=dict)
+
+
+class ProcessingCore:
+    """Bytes in, frames out (module docstring)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        model: SpeedPredictor | None,
+        *,
+        saved: PersistedNavState | None = None,
+        health: Health | None = None,
+        on_sample: Callable[[CoreSample], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.model = model
+        self.health = health if health is not None else Health(log)
+        self.on_sample = on_sample
+        self._saved = saved
+        self.output_errors = 0  # set by the daemon (CAN / serial output failures)
+        o = cfg.output
+        ids = cf.frame_ids(o.can_base_id)
+        self._id_speed = ids["ODONETD_SPEED"]
+        self._id_status = ids["ODONETD_STATUS"]
+        self._id_odo = ids["ODONETD_PSEUDO_ODO"]
+        self._id_ccvs1 = cf.ccvs1_can_id(o.j1939_source_address, o.j1939_priority)
+        self._j1939 = o.frame_format == "j1939-ccvs1"
+        self.nav_restarts = 0
+        self.reset()
+
+    # ------------------------------------------------------------------ life cycle
+
+    def reset(self) -> None:
+        """Forget every input (a new recording session, a restart): keeps the learned state."""
+        saved = self.persisted_state() if getattr(self, "nav", None) is not None else self._saved
+        self._saved = saved
+        cfg = self.cfg
+        self.imu_decoder = FrameDecoder()
+        self.ubx = UbxFramer()
+        self.fixes = UbxFixAssembler()
+        self.time = TimeSync(cfg.time)
+        self.pseudo = PseudoOdometer(self.model, cfg.speed) if self.model is not None else None
+        self.nav = Navigator(cfg.nav, initial=saved)
+        self.nav_running = False
+        self._c = _Counters()
+        self._speed_sched = _Schedule(1.0 / cfg.output.speed_rate_hz)
+        self._status_sched = _Schedule(1.0 / cfg.output.status_rate_hz)
+        esf = cfg.output.esf_meas
+        self._esf_sched = _Schedule(1.0 / esf.rate_hz) if esf.enabled else None
+        self._alive = {k: cf.AliveCounter() for k in ("speed", "status", "odo")}
+        self._last_pseudo: PseudoOdoOutput | None = None
+        self._mount_known = (saved is not None and saved.mounting_status != "none") or cfg.nav.mounting.status != "none"
+        self._fusion_can = cf.FusionMode.INITIALISING
+        self._epoch = 0
+        self._gb = np.zeros(3) if saved is None else np.array(saved.gyro_bias_rad_s)
+        self._ab = np.zeros(3) if saved is None else np.array(saved.accel_bias_mps2)
+        if saved is None:
+            self._gb = np.radians(np.array(cfg.nav.init.gyro_bias_deg_per_s, dtype=float))
+            self._ab = np.array(cfg.nav.init.accel_bias_mps2, dtype=float)
+        self.health.set_state("nav", "waiting for time sync")
+
+    def persisted_state(self) -> PersistedNavState:
+        """What to save now: the running filter's estimate, else what it started from."""
+        if self.nav_running or self._saved is None:
+            return self.nav.persisted()
+        return self._saved
+
+    def persisted(self) -> dict:
+        return self.persisted_state().to_dict()
+
+    def _rebase(self, reason: str) -> None:
+        """The time mapping moved: everything that holds times restarts (the filter from its own
+        persisted state, so nothing learned is lost)."""
+        if self.nav_running:
+            saved = self.persisted_state()
+            self._saved = saved
+            self.nav = Navigator(self.cfg.nav, initial=saved)
+            self.nav_running = False
+            self.nav_restarts += 1
+            self.health.count("nav.restarts")
+            self.health.set_state("nav", "restarting", reason, level=logging.WARNING)
+        if self.pseudo is not None:
+            self.pseudo.reset()
+        self._speed_sched.reset()
+        self._status_sched.reset()
+        if self._esf_sched is not None:
+            self._esf_sched.reset()
+        self._c.last_imu_t = None
+
+    # ------------------------------------------------------------------ inputs
+
+    def feed(self, source: str, data: bytes, t_rx: float) -> list[Output]:
+        """Bytes received on ``source`` ("imu" or "gnss") at receive time ``t_rx``."""
+        out: list[Output] = []
+        if source == "imu":
+            for msg in self.imu_decoder.feed(data):
+                if isinstance(msg, ImuSample):
+                    out.extend(self.feed_imu_sample(msg, t_rx))
+                elif isinstance(msg, PpsSync):
+                    self._on_pps(msg, t_rx)
+                elif isinstance(msg, DeviceInfo):
+                    self._on_device_info(msg)
+        elif source == "gnss":
+            self._c.last_gnss_rx = t_rx
+            for raw in self.ubx.feed(data):
+                # Parse only what the core uses (NAV, ACK): pyubx2 takes milliseconds for an
+                # RXM-RAWX, which would delay the IMU samples queued behind it.
+                if raw[2] not in _UBX_PARSED_CLASSES:
+                    self.health.count("gnss.ubx_not_parsed")
+                    continue
+                try:
+                    msg = parse_frame(raw)
+                except UbxParseError:
+                    self.ubx.counters.parse_errors += 1
+                    continue
+                ident = getattr(msg, "identity", "")
+                if ident in ("ACK-ACK", "ACK-NAK"):
+                    self.health.count("gnss.cfg_ack" if ident == "ACK-ACK" else "gnss.cfg_nak")
+                    continue
+                if ident == "NAV-PVT":
+                    self._c.pvt_rx[msg.iTOW] = (t_rx, bool(msg.validTime and msg.fullyResolved))
+                    if len(self._c.pvt_rx) > 16:
+                        self._c.pvt_rx.pop(next(iter(self._c.pvt_rx)))
+                fix = self.fixes.push(msg)
+                if fix is not None:
+                    self.feed_fix(fix, t_rx)
+        else:
+            raise ValueError(f"ProcessingCore.feed: unknown source {source!r}")
+        return out
+
+    def _on_pps(self, msg: PpsSync, t_rx: float) -> None:
+        self.time.on_pps(msg.t_pps_us, t_rx)
+        self._time_events(t_rx)
+
+    def _on_device_info(self, msg: DeviceInfo) -> None:
+        want = self.cfg.speed.model.sample_rate_hz
+        mismatch = abs(msg.output_rate_hz - want) > 0.01 * want
+        if mismatch and not self._c.rate_mismatch:
+            self.health.count("imu.rate_mismatch")
+        self._c.rate_mismatch = mismatch
+        self.health.set_state(
+            "imu.device", "rate mismatch" if mismatch else "ok",
+            f"{msg.sensor_model} s/n {msg.serial_number} fw {'.'.join(map(str, msg.fw_version))} "
+            f"at {msg.output_rate_hz:g} Hz" + (f", the model needs {want:g} Hz" if mismatch else ""),
+            level=logging.WARNING if mismatch else logging.INFO,
+        )
+
+    def feed_fix(self, fix: GnssFix, t_rx: float) -> None:
+        """A GNSS fix (decoded from UBX, or injected by a test) received at ``t_rx``."""
+        c = self._c
+        itow = int(round((fix.t_s % 604800) * 1000))
+        rx, time_ok = c.pvt_rx.get(itow, (t_rx, True))
+        if time_ok:
+            self.time.on_gnss_time(fix.t_s, rx)
+            self._time_events(t_rx)
+        c.last_fix = fix
+        if not self.nav_running:
+            self.health.count("gnss.fix_before_nav")
+            return
+        if c.last_imu_t is None or abs(fix.t_s - c.last_imu_t) > self.cfg.core.max_fix_age_s:
+            self.health.count("gnss.fix_time_mismatch")
+            return
+        if not (fix.has_sd and np.all(np.asarray(fix.sd_ned_m) > 0)):
+            self.health.count("gnss.fix_without_sd")
+        self.nav.add_gnss(fix)
+
+    def add_wheel_speed(self, t_s: float, speed_mps: float, sigma_mps: float | None = None) -> None:
+        """An external wheel odometer speed (the evaluation's reference-odometer mode)."""
+        if self.nav_running:
+            self.nav.add_speed(t_s, speed_mps, sigma_mps, "wheel")
+
+    def set_stationary(self, t_s: float, flag: bool) -> None:
+        """An external standstill flag (the evaluation's IMU-only detector when there is no model)."""
+        if self.nav_running:
+            self.nav.set_stationary(t_s, flag)
+
+    def _time_events(self, t_rx: float) -> None:
+        for ev in self.time.pop_events():
+            kind = ev.kind
+            if kind in ("fw_reset", "pps_jump", "gnss_jump"):
+                self.health.count(f"time.{kind}")
+                self._c.fault_until = math.inf  # set on the next sample's time
+            self.health.set_state("time", self.time.state, ev.detail,
+                                  level=logging.INFO if self.time.state == SYNCED else logging.WARNING)
+            if self.time.state == COARSE and self._c.coarse_since_rx is None:
+                self._c.coarse_since_rx = t_rx
+            if self.time.state != COARSE:
+                self._c.coarse_since_rx = None
+            if ev.epoch != self._epoch:
+                self._epoch = ev.epoch
+                self._rebase(f"time base re-based: {ev.detail}")
+
+    def _nav_allowed(self, tstate: str, t_rx: float) -> bool:
+        if tstate in GOOD_STATES:
+            return True
+        if tstate == COARSE:
+            since = self._c.coarse_since_rx
+            return since is not None and t_rx - since >= self.cfg.core.sync_wait_s
+        return False
+
+    def feed_imu_sample(self, msg: ImuSample, t_rx: float) -> list[Output]:
+        """One decoded IMU sample (the seam where tests inject NaN or faults)."""
+        cfg = self.cfg
+        c = self._c
+        t, tstate = self.time.on_imu(msg.t_fw_us, t_rx)
+        self._time_events(t_rx)
+        if c.fault_until == math.inf:
+            c.fault_until = t + cfg.core.fault_hold_s
+        c.latency_s = self.time.rx_latency_s(t_rx)
+        if c.last_imu_rx is not None and t_rx - c.last_imu_rx > cfg.core.imu_timeout_s:
+            self.health.set_state("imu.stream", "streaming", f"after {t_rx - c.last_imu_rx:.1f} s of silence")
+        c.last_imu_rx = t_rx
+        status = int(msg.status)
+        if status & _SAT_BITS:
+            self.health.count("imu.saturated")
+            c.fault_until = t + cfg.core.fault_hold_s
+        if status & _FAULT_BITS:
+            self.health.count("imu.sensor_fault")
+            c.fault_until = t + cfg.core.fault_hold_s
+        if status & ImuStatus.SAMPLES_DROPPED:
+            self.health.count("imu.samples_dropped")
+        omega = np.array(msg.omega_ib_b, dtype=float)
+        f = np.array(msg.f_ib_b, dtype=float)
+        if not (np.all(np.isfinite(omega)) and np.all(np.isfinite(f))):
+            self.health.count("imu.non_finite")
+            c.fault_until = t + cfg.core.fault_hold_s
+            if self.pseudo is not None:
+                self.pseudo.push(t, omega, f)  # counted and resets its window
+            return self._outputs(t, tstate, None)
+        if c.last_imu_t is not None:
+            dt = t - c.last_imu_t
+            if dt <= 0:
+                self.health.count("imu.time_not_increasing")
+                return []
+            if dt > cfg.core.max_imu_gap_s:
+                self.health.count("imu.gaps")
+                c.fault_until = t + cfg.core.fault_hold_s
+        c.last_imu_t = t
+
+        if not self.nav_running and self._nav_allowed(tstate, t_rx):
+            self.nav_running = True
+            self.health.set_state("nav", "running", f"time {tstate}")
+        if self.nav_running:
+            self.nav.add_imu(t, omega, f)
+            st = self.nav.state
+            if st is not None:
+                self._gb, self._ab = st.b_g, st.b_a
+
+        pseudo = None
+        if self.pseudo is not None:
+            C_bv = self.nav.C_bv
+            omega_v, f_v = compensate(omega, f, self._gb, self._ab, C_bv, apply_roll=cfg.speed.apply_mounting_roll)
+            pseudo = self.pseudo.push(t, omega_v, f_v)
+            if pseudo is not None:
+                self._last_pseudo = pseudo
+                if self.nav_running and self.nav.state is not None:
+                    self.nav.add_speed(pseudo.t_s - pseudo.filter_delay_s, pseudo.speed_filtered_mps,
+                                       pseudo.sigma_mps, "pseudo")
+                    self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity)
+        return self._outputs(t, tstate, pseudo)
+
+    # ------------------------------------------------------------------ outputs
+
+    def _outputs(self, t: float, tstate: str, pseudo: PseudoOdoOutput | None) -> list[Output]:
+        out: list[Output] = []
+        sol = self.nav.solution if self.nav_running else None
+        speed_frame = None
+        if self._speed_sched.due(t):
+            speed_frame = self._speed_frame(t, tstate, sol)
+            out.append(self._emit_speed(t, speed_frame))
+        if self._status_sched.due(t):
+            out.extend(self._status_frames(t, sol, imu_stale=False))
+        if self._esf_sched is not None and self._esf_sched.due(t):
+            if speed_frame is None:
+                speed_frame = self._speed_frame(t, tstate, sol)
+            if speed_frame.valid and speed_frame.speed_mps is not None:
+                tag = int(round(t * 1000)) % (1 << 32)
+                out.append(SerialOut(t, encode_esf_meas_speed(tag, speed_frame.speed_mps)))
+        if self.on_sample is not None:
+            self.on_sample(CoreSample(t, tstate, sol, pseudo, speed_frame, self.nav.C_bv))
+        return out
+
+    def _speed_frame(self, t: float, tstate: str, sol: NavSolution | None) -> cf.SpeedFrame:
+        cfg = self.cfg.core
+        c = self._c
+        fault = bool(t < c.fault_until or c.rate_mismatch)
+        time_bad = tstate not in GOOD_STATES
+        latency = None if c.latency_s is None else int(min(max(round(c.latency_s * 1000), 0), 254))
+        counter = self._alive["speed"].next() if not self._j1939 else 0
+        if sol is not None and sol.initialised and math.isfinite(sol.speed_mps) and math.isfinite(sol.speed_sd_mps):
+            sd = sol.speed_sd_mps
+            return cf.SpeedFrame(
+                speed_mps=_clamp(sol.speed_mps, 327.0),
+                speed_sd_mps=sd,
+                valid=bool(sd <= cfg.invalid_sd_mps),
+                zero_velocity=bool(sol.stationary),
+                gnss_aided=bool(sol.time_since_gnss_s <= cfg.gnss_aided_within_s),
+                degraded=bool(fault or time_bad or sd > cfg.degraded_sd_mps),
+                direction_unknown=False,
+                latency_ms=latency,
+                counter=counter,
+            )
+        po = self._last_pseudo
+        if cfg.output_before_nav and self._mount_known and po is not None and t - po.t_s < 0.1:
+            return cf.SpeedFrame(
+                speed_mps=_clamp(po.speed_filtered_mps, 327.0),
+                speed_sd_mps=po.sigma_mps,
+                valid=True,
+                zero_velocity=bool(po.zero_velocity),
+                gnss_aided=False,
+                degraded=True,
+                direction_unknown=True,
+                latency_ms=latency,
+                counter=counter,
+            )
+        return cf.SpeedFrame.not_available(counter)
+
+    def _emit_speed(self, t: float, frame: cf.SpeedFrame) -> OutFrame:
+        self.health.count("out.speed_frames")
+        if frame.valid:
+            self.health.count("out.speed_valid")
+            if frame.degraded:
+                self.health.count("out.speed_degraded")
+        if self._j1939:
+            ccvs1 = cf.Ccvs1Frame.from_speed_mps(frame.speed_mps, frame.valid)
+            return OutFrame(t, self._id_ccvs1, cf.encode_ccvs1(ccvs1), True, "ccvs1")
+        return OutFrame(t, self._id_speed, cf.encode_speed(frame), False, "speed")
+
+    def _fusion_mode(self, sol: NavSolution | None) -> cf.FusionMode:
+        if sol is None or sol.mode in (FusionMode.INITIALISING, FusionMode.ALIGNING):
+            return cf.FusionMode.INITIALISING
+        if sol.mode == FusionMode.GNSS_AIDED:
+            return cf.FusionMode.GNSS_AIDED
+        last = self.nav.health.updates["pseudo_odo"].last_t_s
+        if math.isfinite(last) and sol.t_s - last <= 1.0:
+            return cf.FusionMode.PSEUDO_ODO
+        return cf.FusionMode.DEAD_RECKONING
+
+    def input_errors(self) -> int:
+        lc = self.imu_decoder.counters
+        uc = self.ubx.counters
+        n = sum(getattr(lc, k) for k in _IMU_ERRORS) + sum(getattr(uc, k) for k in _UBX_ERRORS)
+        return n + self.health.get("imu.non_finite") + self.health.get("imu.time_not_increasing")
+
+    def _sync_health(self) -> None:
+        h = self.health
+        h.add_counts("imu.link", self.imu_decoder.counters.as_dict())
+        h.add_counts("gnss.ubx", self.ubx.counters.as_dict())
+        h.add_counts("gnss.fix", self.fixes.counters.as_dict())
+        h.add_counts("time", self.time.counters)
+        nh = self.nav.health
+        h.add_counts("nav", {k: v for k, v in nh.counters.items()})
+        h.add_counts("nav.gated", {k: u.rejected_components for k, u in nh.updates.items()})
+        h.add_counts("nav.accepted", {k: u.accepted for k, u in nh.updates.items()})
+        if self.pseudo is not None:
+            pc = self.pseudo.counters
+            h.add_counts("speed", {"outputs": pc.outputs, "gaps": pc.gaps, "bad_samples": pc.bad_samples})
+
+    def _status_frames(self, t: float, sol: NavSolution | None, imu_stale: bool) -> list[OutFrame]:
+        if self._j1939:
+            return []
+        self._sync_health()
+        c = self._c
+        mode = self._fusion_mode(sol)
+        if mode != self._fusion_can:
+            self._fusion_can = mode
+            self.health.set_state("fusion", mode.name.lower())
+        fix = c.last_fix
+        gnss_stale = c.last_gnss_rx is None or (c.last_imu_rx is not None and
+                                               c.last_imu_rx - c.last_gnss_rx > self.cfg.core.gnss_timeout_s)
+        align = {"none": cf.AlignmentStatus.NONE, "coarse": cf.AlignmentStatus.COARSE, "fine": cf.AlignmentStatus.FINE}
+        mstat = sol.mounting_status if sol is not None else (self._saved.mounting_status if self._saved else "none")
+        age = None
+        if sol is not None and math.isfinite(sol.time_since_gnss_s):
+            age = int(min(max(sol.time_since_gnss_s, 0), 254))
+        status = cf.StatusFrame(
+            fusion_mode=mode,
+            gnss_fix_type=FixType(fix.fix_type) if fix is not None else None,
+            alignment=align[mstat],
+            imu_stale=imu_stale,
+            gnss_stale=gnss_stale,
+            input_errors=min(self.input_errors(), 65535),
+            output_errors=min(self.output_errors, 65535),
+            gnss_age_s=age,
+            counter=self._alive["status"].next(),
+        )
+        po = self._last_pseudo
+        fresh = po is not None and t - po.t_s < 1.0
+        odo = cf.PseudoOdoFrame(
+            net_speed_raw_mps=_clamp(po.speed_raw_mps, 327.0) if fresh else None,
+            net_speed_filtered_mps=_clamp(po.speed_filtered_mps, 327.0) if fresh else None,
+            odo_scale=_clamp(1.0 + sol.odo_scale, 0.254, 1.0) if sol is not None else None,
+            odo_offset_mps=_clamp(sol.odo_offset_mps, 1.27) if sol is not None else None,
+            counter=self._alive["odo"].next(),
+        )
+        self.health.count("out.status_frames")
+        return [
+            OutFrame(t, self._id_status, cf.encode_status(status), False, "status"),
+            OutFrame(t, self._id_odo, cf.encode_pseudo_odo(odo), False, "pseudo_odo"),
+        ]
+
+    def tick(self, t_rx: float) -> list[Output]:
+        """Call periodically (and at every replayed record): while the IMU is silent for longer
+        than ``core.imu_timeout_s``, speed frames go out 'not available' at the configured rate
+        on the extrapolated navigation time, and status frames flag the IMU stale."""
+        c = self._c
+        if c.last_imu_rx is None or c.last_imu_t is None:
+            return []
+        silent = t_rx - c.last_imu_rx
+        if silent <= self.cfg.core.imu_timeout_s:
+            return []
+        self.health.set_state("imu.stream", "silent", f"no IMU sample for {silent:.1f} s", level=logging.WARNING)
+        t_now = c.last_imu_t + silent
+        out: list[Output] = []
+        sched = self._speed_sched
+        n = 0
+        while sched.next_t is not None and sched.next_t <= t_now and n < 1000:
+            t = sched.next_t
+            sched.due(t)
+            counter = self._alive["speed"].next() if not self._j1939 else 0
+            out.append(self._emit_speed(t, cf.SpeedFrame.not_available(counter)))
+            self.health.count("out.speed_not_available")
+            if self._status_sched.next_t is not None and t >= self._status_sched.next_t:
+                self._status_sched.due(t)
+                out.extend(self._status_frames(t, None, imu_stale=True))
+            n += 1
+        return out
+
+    def snapshot(self) -> dict:
+        """Counters and states for the metrics file."""
+        self._sync_health()
+        return self.health.snapshot(
+            time_state=self.time.state,
+            nav_running=self.nav_running,
+            nav_restarts=self.nav_restarts,
+            fusion_mode=self._fusion_can.name.lower(),
+            input_errors=self.input_errors(),
+        )
+
+
+def _clamp(x: float, lim: float, center: float = 0.0) -> float:
+    return float(min(max(x, center - lim), center + lim))

@@ -1,0 +1,324 @@
+"""The asyncio daemon: serial inputs -> processing core -> CAN output, with systemd integration.
+
+asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchronous. What runs:
+
+- two :class:`~odonetd.io.serial_port.SerialInput` readers (IMU board, GNSS receiver); every chunk
+  is recorded (if enabled), fed to the core, and the core's frames go to the CAN output at once
+  (the time from bytes in to frame out is measured; above ``health.overrun_ms`` it is a counted
+  timing overrun);
+- a tick every 10 ms: the core's input timeouts, the CAN output's retries and reopening, and the
+  systemd watchdog ping (``WATCHDOG=1`` at half of ``WatchdogSec``). The ping comes from this
+  loop, so a blocked pipeline stops it and systemd restarts the service;
+- every ``health.metrics_period_s`` the metrics file; every ``recorder.flush_period_s`` the
+  recorder's write + fsync (in a worker thread); every ``persistence.save_period_s`` the state file;
+- start-up: the config is already validated; the model is loaded and verified (a missing or
+  mismatched model refuses the start: exit 1, one line); the saved state is loaded (a corrupt
+  one is ignored with a message); the CAN output is opened (a missing interface is retried, not
+  fatal); the inputs are opened; ``READY=1`` once the model is loaded and both inputs are open,
+  or after ``READY_WAIT_S`` with a STATUS naming the input still missing (the box then runs
+  degraded rather than not at all);
+- SIGTERM / SIGINT: ``STOPPING=1``, inputs closed, queued frames flushed, state saved, recorder
+  flushed, metrics written, exit 0. SIGHUP saves the state and rewrites the metrics.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import signal
+import time
+from pathlib import Path
+
+from odonetd.config import Config
+from odonetd.core import ProcessingCore, SerialOut, load_model, saved_nav_state
+from odonetd.health import Health, write_metrics
+from odonetd.io.can_output import CandumpLogBackend, CanOutput, OutFrame, PythonCanBackend
+from odonetd.io.notify import SystemdNotifier
+from odonetd.io.serial_port import SerialInput
+from odonetd.io.ubx_config import valset_rates
+from odonetd.persist import save_state, try_load_state
+from odonetd.recorder import Recorder
+
+log = logging.getLogger("odonetd")
+
+READY_WAIT_S = 10.0
+TICK_S = 0.01
+
+
+class StartupError(RuntimeError):
+    """The daemon refuses to start; one line for the journal."""
+
+
+def make_can_output(cfg: Config, health: Health) -> CanOutput:
+    o = cfg.output
+    if o.interface == "candump-log":
+        backend = CandumpLogBackend(o.log_path, o.channel)
+    else:
+        backend = PythonCanBackend(o.interface, o.channel)
+    return CanOutput(backend, health=health, queue_max=o.queue_max, max_age_s=o.max_age_s,
+                     retry_period_s=o.retry_period_s, reopen_period_s=o.reopen_period_s)
+
+
+class Daemon:
+    def __init__(self, cfg: Config, *, config_path: Path | None = None, notifier: SystemdNotifier | None = None,
+                 model=None) -> None:
+        self.cfg = cfg
+        self.config_dir = config_path.resolve().parent if config_path else None
+        self.notifier = notifier or SystemdNotifier()
+        self.health = Health(log)
+        self._model = model
+        self.core: ProcessingCore | None = None
+        self.output: CanOutput | None = None
+        self.esf: SerialInput | None = None
+        self.recorder: Recorder | None = None
+        self.inputs: dict[str, SerialInput] = {}
+        self._stop = asyncio.Event()
+        self.ready = asyncio.Event()
+        self.timing_max_us = 0.0
+        self._timing_us: list[float] = []
+        self.watchdog_pings = 0
+        self.started_mono = time.monotonic()
+
+    # -- start-up ------------------------------------------------------------------------------
+    def prepare(self) -> None:
+        """Everything before the event loop runs: model, saved state, core, outputs, recorder."""
+        cfg = self.cfg
+        if self._model is None:
+            try:
+                self._model = load_model(cfg, self.config_dir)
+            except Exception as exc:
+                raise StartupError(f"model refused: {exc}") from None
+        saved = None
+        if cfg.persistence.load_at_start:
+            state, why = try_load_state(cfg.persistence.state_file)
+            if state is not None:
+                saved, why = saved_nav_state(state.state, str(cfg.persistence.state_file))
+            if why:
+                log.warning("saved state not used: %s", why)
+                self.health.count("persist.load_refused" if "first start" not in why else "persist.first_start")
+            else:
+                log.info("saved state loaded from %s", cfg.persistence.state_file)
+        self.core = ProcessingCore(cfg, self._model, saved=saved, health=self.health)
+        self.output = make_can_output(cfg, self.health)
+        self.output.open()
+        if cfg.recorder.enabled:
+            try:
+                r = cfg.recorder
+                self.recorder = Recorder(r.directory, rotate_bytes=int(r.rotate_mb * 2**20),
+                                         max_total_bytes=int(r.max_total_mb * 2**20), flush_period_s=r.flush_period_s)
+                self.recorder.note({"kind": "start", "pid": os.getpid(), "wall_time": time.time()}, time.monotonic())
+            except OSError as exc:
+                log.warning("recorder disabled: %s: %s", cfg.recorder.directory, exc.strerror)
+                self.health.count("recorder.open_failed")
+                self.recorder = None
+
+    # -- data path -----------------------------------------------------------------------------
+    def _on_data(self, source: str, data: bytes, t_rx: float) -> None:
+        t0 = time.perf_counter()
+        if self.recorder is not None:
+            self.recorder.write(source, data, t_rx)
+        try:
+            outs = self.core.feed(source, data, t_rx)
+        except Exception:  # a bug in the pipeline must not kill the inputs: count and go on
+            self.health.count("core.exceptions")
+            n = self.health.get("core.exceptions")
+            if n == 1 or n % 1000 == 0:
+                log.exception("processing %s input failed (%d times so far)", source, n)
+            return
+        self._send(outs)
+        dt_us = (time.perf_counter() - t0) * 1e6
+        if dt_us > self.timing_max_us:
+            self.timing_max_us = dt_us
+        self._timing_us.append(dt_us)
+        if len(self._timing_us) > 3000:
+            del self._timing_us[:1000]
+        if dt_us > self.cfg.health.overrun_ms * 1000:
+            self.health.count("timing.overrun")
+
+    def _send(self, outs) -> None:
+        for o in outs:
+            if isinstance(o, OutFrame):
+                self.output.submit(o)
+            elif isinstance(o, SerialOut) and self.esf is not None:
+                if not self.esf.write(o.data):
+                    self.health.count("esf.write_failed")
+        self.core.output_errors = self.output_errors()
+
+    def output_errors(self) -> int:
+        h = self.health
+        return (h.get("can.tx_full") + h.get("can.bus_down") + h.get("can.send_failed") + h.get("can.dropped_queue_full")
+                + h.get("can.dropped_stale") + h.get("esf.write_failed"))
+
+    def _gnss_opened(self, port: SerialInput) -> None:
+        g = self.cfg.inputs.gnss
+        if g.configure_rates:
+            ok = port.write(valset_rates(g.receiver_port, g.meas_rate_ms, g.nav_pvt_rate, g.nav_hpposllh_rate))
+            self.health.count("gnss.cfg_sent" if ok else "gnss.cfg_send_failed")
+
+    # -- periodic work -----------------------------------------------------------------------
+    async def _ticker(self) -> None:
+        wd = self.notifier.watchdog_interval_s
+        next_wd = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            try:
+                self._send(self.core.tick(now))
+                self.output.poll(now)
+            except Exception:
+                log.exception("tick failed")
+                self.health.count("core.exceptions")
+            if wd is not None and now >= next_wd:
+                self.notifier.watchdog()
+                self.watchdog_pings += 1
+                next_wd = now + wd
+            await asyncio.sleep(TICK_S)
+
+    async def _every(self, period_s: float, fn, *, thread: bool = False) -> None:
+        while not self._stop.is_set():
+            try:
+                await asyncio.wait_for(self._stop.wait(), timeout=period_s)
+                return
+            except asyncio.TimeoutError:
+                pass
+            try:
+                if thread:
+                    await asyncio.to_thread(fn)
+                else:
+                    fn()
+            except Exception:
+                log.exception("periodic task %s failed", getattr(fn, "__name__", fn))
+                self.health.count("core.exceptions")
+
+    def save_state(self) -> None:
+        p = self.cfg.persistence.state_file
+        try:
+            save_state(p, self.core.persisted(), self.core._c.last_imu_t or 0.0)
+            self.health.count("persist.saved")
+        except (OSError, ValueError) as exc:
+            self.health.count("persist.save_failed")
+            log.warning("state not saved to %s: %s", p, exc)
+
+    def snapshot(self) -> dict:
+        t = sorted(self._timing_us)
+        p50 = t[len(t) // 2] if t else None
+        p99 = t[int(len(t) * 0.99)] if t else None
+        snap = self.core.snapshot()
+        snap.update(
+            pid=os.getpid(),
+            uptime_s=round(time.monotonic() - self.started_mono, 1),
+            inputs={k: v.state for k, v in self.inputs.items()},
+            can_state=self.output.state,
+            can_sent=self.output.sent,
+            can_queue=len(self.output.queue),
+            timing_us={"p50": p50, "p99": p99, "max": self.timing_max_us},
+            watchdog_pings=self.watchdog_pings,
+            recorder=None if self.recorder is None else {
+                "file": str(self.recorder.current), "bytes_written": self.recorder.bytes_written,
+                "write_errors": self.recorder.write_errors},
+        )
+        return snap
+
+    def write_metrics(self) -> None:
+        p = self.cfg.health.metrics_file
+        try:
+            p.parent.mkdir(parents=True, exist_ok=True)
+            write_metrics(p, self.snapshot())
+        except OSError as exc:
+            self.health.count("metrics.write_failed")
+            if self.health.get("metrics.write_failed") == 1:
+                log.warning("metrics file %s not written: %s", p, exc.strerror)
+
+    # -- main ----------------------------------------------------------------------------------
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> int:
+        if self.core is None:
+            self.prepare()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                loop.add_signal_handler(sig, self.stop)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+        try:
+            loop.add_signal_handler(signal.SIGHUP, lambda: (self.save_state(), self.write_metrics()))
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
+        cfg = self.cfg
+        for name, icfg in (("imu", cfg.inputs.imu), ("gnss", cfg.inputs.gnss)):
+            self.inputs[name] = SerialInput(
+                name, icfg.port, icfg.baud, (lambda n: lambda d, t: self._on_data(n, d, t))(name), health=self.health,
+                on_open=self._gnss_opened if name == "gnss" else None, backoff_min_s=icfg.backoff_min_s,
+                backoff_max_s=icfg.backoff_max_s, idle_reopen_s=icfg.idle_reopen_s)
+        esf = cfg.output.esf_meas
+        if esf.enabled:
+            self.esf = SerialInput("esf", esf.port, esf.baud, lambda d, t: None, health=self.health,
+                                   backoff_min_s=0.5, backoff_max_s=5.0)
+        tasks = [asyncio.ensure_future(i.run()) for i in self.inputs.values()]
+        if self.esf is not None:
+            tasks.append(asyncio.ensure_future(self.esf.run()))
+        tasks.append(asyncio.ensure_future(self._ticker()))
+        tasks.append(asyncio.ensure_future(self._every(cfg.health.metrics_period_s, self.write_metrics)))
+        tasks.append(asyncio.ensure_future(self._every(cfg.persistence.save_period_s, self.save_state)))
+        if self.recorder is not None:
+            tasks.append(asyncio.ensure_future(self._every(cfg.recorder.flush_period_s, self.recorder.flush, thread=True)))
+        ready_task = asyncio.ensure_future(self._announce_ready())
+        await self._stop.wait()
+        self.notifier.stopping("stopping: saving state")
+        log.info("stopping")
+        ready_task.cancel()
+        for i in self.inputs.values():
+            i.stop()
+        if self.esf is not None:
+            self.esf.stop()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        self.output.flush(timeout_s=0.5)
+        self.output.close()
+        self.save_state()
+        if self.recorder is not None:
+            await asyncio.to_thread(self.recorder.close)
+        self.write_metrics()
+        self.notifier.close()
+        log.info("stopped")
+        return 0
+
+    async def _announce_ready(self) -> None:
+        waits = [asyncio.ensure_future(i.opened.wait()) for i in self.inputs.values()]
+        done, pending = await asyncio.wait(waits, timeout=READY_WAIT_S)
+        for p in pending:
+            p.cancel()
+        missing = [n for n, i in self.inputs.items() if not i.is_open]
+        status = "running" if not missing else f"running degraded, waiting for input(s): {', '.join(missing)}"
+        self.notifier.ready(status)
+        self.ready.set()
+        log.info("ready: %s", status)
+
+
+def run_daemon(cfg: Config, config_path: Path | None = None) -> int:
+    """``odonetd run``: returns the exit code."""
+    d = Daemon(cfg, config_path=config_path)
+    try:
+        d.prepare()
+    except StartupError as exc:
+        log.error("%s", exc)
+        print(f"odonetd: {exc}", flush=True, file=__import__("sys").stderr)
+        return 1
+    return asyncio.run(d.run())
+
+
+def format_status(doc: dict) -> str:
+    """``odonetd status``: the metrics file in a few lines."""
+    lines = [
+        f"odonetd pid {doc.get('pid')} up {doc.get('uptime_s')} s: time {doc.get('time_state')}, "
+        f"fusion {doc.get('fusion_mode')}, nav {'running' if doc.get('nav_running') else 'waiting'} "
+        f"(restarts {doc.get('nav_restarts')}), CAN {doc.get('can_state')} ({doc.get('can_sent')} sent, "
+        f"queue {doc.get('can_queue')})",
+        f"inputs: {', '.join(f'{k} {v}' for k, v in (doc.get('inputs') or {}).items())}; "
+        f"input errors {doc.get('input_errors')}; timing {doc.get('timing_us')}",
+        "states: " + ", ".join(f"{k}={v}" for k, v in (doc.get("states") or {}).items()),
+    ]
+    nz = {k: v for k, v in (doc.get("counters") or {}).items() if v}
+    lines.append("counters: " + ", ".join(f"{k}={v}" for k, v in nz.items()))
+    return "\n".join(lines)

@@ -1,0 +1,288 @@
+"""The processing core on the demo's simulated drive, as recorded bytes: determinism, the speed
+it puts on CAN, and bad input of every class (counted, flagged degraded, never a crash)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from firmware_protocol import can_frames as cf
+from firmware_protocol.imu_link import ImuSample, PpsSync, decode_frame, encode
+from odonetd.config import config_from_mapping
+from odonetd.core import ProcessingCore, load_model
+from odonetd.data.drive import load_drive
+from odonetd.gnss.ubx_fix import encode_nav_hpposllh, encode_nav_pvt
+from odonetd.io.can_output import OutFrame
+from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG
+from odonetd.io.drive_stream import DEFAULT_GPS0_S, StreamRecord, drive_fixes
+from odonetd.recorder import read_recording
+
+from conftest import with_model
+
+GPS0 = DEFAULT_GPS0_S
+
+
+def demo_cfg(tiny_model, **extra):
+    # the stand-in model is no speedometer: give its pseudo-odometer little weight
+    m = {"speed": {"pseudo_odo_sd_mps": 3.0}, "nav": {"imu": {"sample_convention": "average"}, "lever_arms": {"gnss_antenna_v_m": list(ANTENNA_FROM_IMU_V),
+                                "wheel_point_v_m": [-x for x in IMU_FROM_AXLE_V]},
+                 "mounting": {"euler_deg": list(MOUNTING_DEG), "status": "fine"}}}
+    for k, v in extra.items():
+        m.setdefault(k, {}).update(v)
+    return config_from_mapping(with_model(m, *tiny_model))
+
+
+@pytest.fixture(scope="module")
+def drive(sim_drive):
+    return load_drive(sim_drive[0])
+
+
+@pytest.fixture(scope="module")
+def records(sim_drive):
+    return [StreamRecord(r.source, r.t_rx, r.payload) for r in read_recording(sim_drive[1])]
+
+
+def run(cfg, records, until_s: float | None = None, core=None):
+    core = core or ProcessingCore(cfg, load_model(cfg))
+    frames: list[OutFrame] = []
+    for r in records:
+        if r.source == "note":
+            continue
+        if until_s is not None and r.t_rx - 1000.0 > until_s:
+            break
+        frames += [o for o in core.feed(r.source, r.data, r.t_rx) + core.tick(r.t_rx) if isinstance(o, OutFrame)]
+    return core, frames
+
+
+def speeds(frames):
+    out = []
+    for f in frames:
+        if f.name == "speed":
+            out.append((f.t_s - GPS0, cf.decode_speed(f.data)))
+    return out
+
+
+def test_same_input_gives_the_same_output_bits(tiny_model, records):
+    cfg = demo_cfg(tiny_model)
+    _, a = run(cfg, records, until_s=40)
+    _, b = run(cfg, records, until_s=40)
+    assert len(a) > 1500
+    assert [(f.t_s, f.can_id, f.data) for f in a] == [(f.t_s, f.can_id, f.data) for f in b]
+
+
+def test_speed_frames_at_the_configured_rate_and_close_to_the_truth(tiny_model, records, drive):
+    cfg = demo_cfg(tiny_model)
+    core, frames = run(cfg, records)
+    sp = speeds(frames)
+    t = np.array([s[0] for s in sp])
+    # 50 Hz on the navigation time base, alive counters incrementing mod 16
+    synced = t[(t > 5) & (t < 110)]
+    assert np.allclose(np.diff(synced), 0.02, atol=1e-3)
+    counters = [s[1].counter for s in sp]
+    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
+    st = [f for f in frames if f.name == "status"]
+    assert 110 <= len(st) <= 125  # 1 Hz over 117 s (+ one at the start of each time base)
+    # GNSS-aided speed of the filter against the truth (the tiny model only matters in the outage)
+    ok = [(ti, s.speed_mps) for ti, s in sp if s.valid and s.gnss_aided and not s.degraded and ti > 20]
+    tt, v = np.array(ok).T
+    ref = drive.speed_ref.at(tt)
+    err = np.abs(v - ref)[np.isfinite(ref)]
+    rmse = float(np.sqrt(np.mean(err**2)))
+    assert rmse < 0.35 and np.median(err) < 0.25, (rmse, np.median(err))  # measured 0.22, 0.16
+    assert core.input_errors() == 0
+    assert core.health.get("time.pps_paired") > 80  # none in the 30 s without receiver messages
+
+
+def _imu_msgs(records):
+    for i, r in enumerate(records):
+        if r.source == "imu":
+            yield i, decode_frame(r.data)
+
+
+def test_corrupt_and_truncated_imu_frames_are_counted_and_skipped(tiny_model, records):
+    cfg = demo_cfg(tiny_model)
+    bad = list(records)
+    rng = np.random.default_rng(1)
+    hit = 0
+    for i, msg in _imu_msgs(records):
+        if isinstance(msg, ImuSample) and 1020 < bad[i].t_rx < 1030 and rng.random() < 0.2:
+            data = bytearray(bad[i].data)
+            if hit % 2:
+                data[rng.integers(10, len(data))] ^= 0x40  # a bit flip
+            else:
+                data = data[: rng.integers(3, len(data))]  # truncated
+            bad[i] = StreamRecord("imu", bad[i].t_rx, bytes(data))
+            hit += 1
+    core, frames = run(cfg, bad, until_s=40)
+    lc = core.imu_decoder.counters
+    assert hit > 50
+    assert lc.bad_checksum + lc.bad_length > 0 and lc.sequence_gap >= hit // 2
+    assert core.input_errors() > 0
+    sp = speeds(frames)
+    assert sp[-1][0] > 39  # kept running
+    assert core.health.get("imu.gaps") == 0  # single missing samples are not gaps
+
+
+def test_ubx_with_bad_checksums_is_counted(tiny_model, records):
+    cfg = demo_cfg(tiny_model)
+    bad = list(records)
+    n = 0
+    for i, r in enumerate(bad):
+        if r.source == "gnss" and 1020 < r.t_rx < 1030:
+            data = bytearray(r.data)
+            data[20] ^= 0xFF
+            bad[i] = StreamRecord("gnss", r.t_rx, bytes(data))
+            n += 1
+    core, frames = run(cfg, bad, until_s=40)
+    assert core.ubx.counters.bad_checksum >= n
+    assert core.health.get("gnss.ubx.bad_checksum") >= n
+    late = [s for t, s in speeds(frames) if 25 < t < 28]
+    assert late and not any(s.gnss_aided for s in late[-5:])  # no GNSS for 10 s: not GNSS-aided
+    assert all(s.valid for s in late)
+
+
+def _with_fix(records, drive, change):
+    """Records with the GNSS re-encoded from the drive's fixes, ``change(fix) -> fix | None``."""
+    fixes = {round(f.t_s, 3): f for f in drive_fixes(drive.gnss, GPS0)}
+    out = []
+    for r in records:
+        if r.source == "gnss":
+            t = round(r.t_rx - 1000.0 - 0.040 + GPS0, 3)
+            f = change(fixes[t]) if t in fixes else None
+            if f is None:
+                continue
+            r = StreamRecord("gnss", r.t_rx, encode_nav_pvt(f) + encode_nav_hpposllh(f))
+        out.append(r)
+    return out
+
+
+def test_fixes_with_huge_standard_deviation_are_refused_and_output_degrades(tiny_model, records, drive):
+    cfg = demo_cfg(tiny_model)
+
+    def huge(f):
+        if f.t_s - GPS0 > 20:
+            return dataclasses.replace(f, sd_ned_m=np.array([80.0, 80.0, 150.0]))
+        return f
+
+    core, frames = run(cfg, _with_fix(records, drive, huge), until_s=60)
+    assert core.nav.health.counters["gnss_sd_too_large"] > 100
+    tail = [s for t, s in speeds(frames) if t > 50]
+    assert tail and not any(s.gnss_aided for s in tail)
+
+
+def test_nan_in_the_imu_is_counted_and_flags_degraded(tiny_model, records):
+    cfg = demo_cfg(tiny_model)
+    core = ProcessingCore(cfg, load_model(cfg))
+    head = [r for r in records if r.t_rx < 1030.0]
+    tail = [r for r in records if r.t_rx >= 1030.0]
+    run(cfg, head, core=core)
+    last_fw = max(m.t_fw_us for _, m in _imu_msgs(head) if isinstance(m, ImuSample))
+    nan = ImuSample(t_fw_us=last_fw + 10_000, omega_ib_b=(math.nan, 0.0, 0.0), f_ib_b=(0.0, 0.0, -9.8))
+    core.feed_imu_sample(nan, 1030.0)
+    assert core.health.get("imu.non_finite") == 1
+    _, frames = run(cfg, tail, until_s=40, core=core)
+    sp = speeds(frames)
+    assert all(s.degraded for t, s in sp if t < 31.5)
+    assert any(s.valid and not s.degraded for t, s in sp if t > 35)
+    assert core.input_errors() == 1
+
+
+def test_five_second_gap_is_bridged_counted_and_flagged(tiny_model, records):
+    cfg = demo_cfg(tiny_model)
+    gap = [r for r in records if not (r.source == "imu" and 1030.0 < r.t_rx < 1035.0)]
+    core, frames = run(cfg, gap, until_s=45)
+    assert core.health.get("imu.gaps") == 1
+    sp = speeds(frames)
+    during = [s for t, s in sp if 1030.3 - 1000 < t < 1034.8 - 1000]
+    assert during and all(not s.valid and s.speed_mps is None for s in during)  # 'not available'
+    after = [s for t, s in sp if 35.1 < t < 36.5]
+    assert after and all(s.degraded for s in after)
+    later = [s for t, s in sp if 40 < t < 45]
+    assert any(s.valid and not s.degraded for s in later)
+    assert core.health.states["imu.stream"] == "streaming"  # silent during the gap, logged once each way
+    assert core.health.get("out.speed_not_available") >= 200
+
+
+def test_firmware_reboot_restarts_the_filter_and_flags_degraded(tiny_model, records):
+    """The IMU board reboots at t = 30 s: its clock and sequence counter restart from 0 and it
+    announces a new boot_id."""
+    from firmware_protocol.imu_link import DeviceInfo
+
+    cfg = demo_cfg(tiny_model)
+    rebooted = []
+    seq = 0
+    for r in records:
+        if r.source == "imu" and r.t_rx > 1030.0:
+            msg = decode_frame(r.data)
+            if isinstance(msg, ImuSample):
+                msg = dataclasses.replace(msg, t_fw_us=msg.t_fw_us - 32_000_000)
+            elif isinstance(msg, PpsSync):
+                msg = dataclasses.replace(msg, t_pps_us=msg.t_pps_us - 32_000_000, pps_count=msg.pps_count - 30)
+            elif isinstance(msg, DeviceInfo):
+                msg = dataclasses.replace(msg, boot_id=msg.boot_id + 1)
+            if seq == 0:  # the first frame after boot is DEVICE_INFO
+                info = next(decode_frame(x.data) for x in records if x.source == "imu"
+                            and isinstance(decode_frame(x.data), DeviceInfo))
+                rebooted.append(StreamRecord("imu", r.t_rx - 1e-4,
+                                             encode(dataclasses.replace(info, boot_id=info.boot_id + 1, seq=0))))
+                seq = 1
+            r = StreamRecord("imu", r.t_rx, encode(dataclasses.replace(msg, seq=seq)))
+            seq += 1
+        rebooted.append(r)
+    core, frames = run(cfg, rebooted, until_s=45)
+    assert core.imu_decoder.counters.restarts == 1
+    assert core.time.counters["fw_resets"] == 1 and core.health.get("time.fw_reset") == 1
+    assert core.nav_restarts == 1
+    sp = speeds(frames)
+    after = [s for t, s in sp if 30.0 < t < 31.5]
+    assert after and all(s.degraded or not s.valid for s in after)
+    assert core.nav_running and core.time.state == "synced"  # resynchronised and navigating again
+    assert any(s.valid and not s.degraded for t, s in sp if t > 40)
+
+
+def test_missing_and_mismatched_model_refused_with_one_line(tiny_model, tmp_path):
+    from odonetd.speed.model import ModelError
+
+    cfg = config_from_mapping(with_model({}, tmp_path / "none.onnx", tiny_model[1]))
+    with pytest.raises(ModelError, match="model file not found"):
+        load_model(cfg)
+    cfg = config_from_mapping(with_model({"speed": {"model": {"window": 40}}}, *tiny_model))
+    with pytest.raises(ModelError, match="window"):
+        load_model(cfg)
+
+
+def test_ccvs1_format(tiny_model, records):
+    cfg = demo_cfg(tiny_model, output={"frame_format": "j1939-ccvs1", "speed_rate_hz": 10.0,
+                                        "j1939_source_address": 0x42})
+    core, frames = run(cfg, records, until_s=30)
+    assert frames and {f.name for f in frames} == {"ccvs1"}
+    assert all(f.extended and f.can_id == cf.ccvs1_can_id(0x42) for f in frames)
+    kmh = [cf.decode_ccvs1(f.data).wheel_speed_kmh for f in frames if f.t_s - GPS0 > 25]
+    assert kmh and all(k is not None and k > 10 for k in kmh)
+    dt = np.diff([f.t_s for f in frames if f.t_s - GPS0 > 5])
+    assert np.allclose(dt, 0.1, atol=1e-3)
+
+
+def test_esf_meas_speed_for_a_dead_reckoning_receiver(tiny_model, records):
+    from pyubx2 import UBXReader
+
+    from odonetd.core import SerialOut
+
+    cfg = demo_cfg(tiny_model, output={"esf_meas": {"enabled": True, "rate_hz": 10.0}})
+    core = ProcessingCore(cfg, load_model(cfg))
+    esf = []
+    for r in records:
+        if r.source == "note":
+            continue
+        if r.t_rx - 1000.0 > 30:
+            break
+        esf += [o for o in core.feed(r.source, r.data, r.t_rx) if isinstance(o, SerialOut)]
+    msgs = [UBXReader.parse(o.data) for o in esf]
+    assert len(msgs) > 200 and all(m.identity == "ESF-MEAS" for m in msgs)
+    t = np.array([o.t_s for o in esf])
+    steady = np.diff(t[t - GPS0 > 10])
+    assert np.allclose(steady, 0.1, atol=1e-3)  # a steady 10 Hz, as the receiver wants
+    assert all(m.dataType_01 == 11 for m in msgs)

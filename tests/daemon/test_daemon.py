@@ -1,0 +1,190 @@
+"""``odonetd run`` as systemd runs it: a subprocess on real ptys, with a real NOTIFY_SOCKET.
+
+READY=1 once the model is loaded and both inputs are open, WATCHDOG=1 from the processing loop,
+SIGTERM -> STOPPING=1, state saved, recording flushed, exit 0; the recording it made replays
+through ``odonetd replay`` to the same frames, bit for bit, as the daemon sent live. A missing
+model refuses the start with one line.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import socket
+import subprocess
+import sys
+import time
+import tty
+from pathlib import Path
+
+import can
+import yaml
+
+from firmware_protocol import can_frames as cf
+from odonetd.persist import load_state
+from odonetd.recorder import read_recording
+
+from conftest import with_model
+
+REPO = Path(__file__).resolve().parents[2]
+
+FEEDER = r"""
+import os, pickle, sys, time
+sched = pickle.load(open(sys.argv[1], "rb"))
+fds = {"imu": int(sys.argv[2]), "gnss": int(sys.argv[3])}
+t0 = time.monotonic()
+for t, src, data in sched:
+    d = t - (time.monotonic() - t0)
+    if d > 0:
+        time.sleep(d)
+    os.write(fds[src], data)
+"""
+
+
+def make_pty():
+    m, s = os.openpty()
+    tty.setraw(m)
+    name = os.ttyname(s)
+    os.close(s)
+    return m, name
+
+
+def daemon_config(tmp_path: Path, tiny_model, imu_port: str, gnss_port: str, **extra) -> Path:
+    from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG
+
+    m = {
+        "inputs": {"imu": {"port": imu_port, "idle_reopen_s": 0.0}, "gnss": {"port": gnss_port, "idle_reopen_s": 0.0}},
+        "output": {"interface": "candump-log", "log_path": str(tmp_path / "can.log"), "channel": "can0"},
+        "recorder": {"enabled": True, "directory": str(tmp_path / "rec"), "flush_period_s": 0.2},
+        "persistence": {"state_file": str(tmp_path / "state.json"), "save_period_s": 2.0},
+        "health": {"metrics_file": str(tmp_path / "metrics.json"), "metrics_period_s": 0.2},
+        "speed": {"pseudo_odo_sd_mps": 3.0},
+        "nav": {"imu": {"sample_convention": "average"},
+                "lever_arms": {"gnss_antenna_v_m": list(ANTENNA_FROM_IMU_V),
+                               "wheel_point_v_m": [-x for x in IMU_FROM_AXLE_V]},
+                "mounting": {"euler_deg": list(MOUNTING_DEG), "status": "fine"}},
+    }
+    for k, v in extra.items():
+        m.setdefault(k, {}).update(v)
+    p = tmp_path / "odonetd.yaml"
+    p.write_text(yaml.safe_dump(with_model(m, *tiny_model)))
+    return p
+
+
+def schedule(rec_path: Path, seconds: float) -> list[tuple[float, str, bytes]]:
+    recs = [r for r in read_recording(rec_path) if r.source != "note"]
+    t0 = recs[0].t_rx
+    return [(r.t_rx - t0, r.source, r.payload) for r in recs if r.t_rx - t0 <= seconds]
+
+
+class NotifyListener:
+    """systemd's end of NOTIFY_SOCKET: receives and timestamps every datagram in a thread."""
+
+    def __init__(self, path: Path) -> None:
+        import threading
+
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.1)
+        self.got: list[tuple[float, str]] = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            try:
+                self.got.append((time.monotonic(), self.sock.recv(4096).decode()))
+            except socket.timeout:
+                pass
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if any(text in g for _, g in list(self.got)):
+                return True
+            time.sleep(0.05)
+        return False
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join()
+        self.sock.close()
+
+
+def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_model, sim_drive):
+    imu_m, imu_name = make_pty()
+    gnss_m, gnss_name = make_pty()
+    cfg = daemon_config(tmp_path, tiny_model, imu_name, gnss_name)
+    notify = NotifyListener(tmp_path / "notify.sock")
+    env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), WATCHDOG_USEC="1000000")
+    sched_file = tmp_path / "sched.pkl"
+    pickle.dump(schedule(sim_drive[1], 14.0), open(sched_file, "wb"))
+    d = subprocess.Popen([sys.executable, "-m", "odonetd", "run", "--config", str(cfg)], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        assert notify.wait_for("READY=1", 30), (notify.got, d.poll())
+        ready = [g for _, g in notify.got if "READY=1" in g][0]
+        assert "STATUS=running" in ready and "degraded" not in ready
+        feeder = subprocess.run([sys.executable, "-c", FEEDER, str(sched_file), str(imu_m), str(gnss_m)],
+                                pass_fds=(imu_m, gnss_m), timeout=60)
+        assert feeder.returncode == 0
+        time.sleep(0.5)
+        status = subprocess.run([sys.executable, "-m", "odonetd", "status", "--metrics", str(tmp_path / "metrics.json")],
+                                capture_output=True, text=True, timeout=30)
+        assert status.returncode == 0 and "time synced" in status.stdout, status.stdout + status.stderr
+        d.send_signal(signal.SIGTERM)
+        out, _ = d.communicate(timeout=20)
+    finally:
+        if d.poll() is None:
+            d.kill()
+        os.close(imu_m)
+        os.close(gnss_m)
+    assert d.returncode == 0, out
+    time.sleep(0.2)
+    notify.close()
+    msgs = [g for _, g in notify.got]
+    pings = [t for t, g in notify.got if g == "WATCHDOG=1"]
+    assert len(pings) >= 20  # every 0.5 s over ~15 s
+    assert max(b - a for a, b in zip(pings, pings[1:])) < 1.0
+    assert any("STOPPING=1" in g for g in msgs)
+    # state saved on stop
+    st = load_state(tmp_path / "state.json")
+    assert st.state["mounting_status"] in ("none", "coarse", "fine")
+    # the live frames
+    live = [m for m in can.LogReader(str(tmp_path / "can.log"))]
+    speed_id = cf.frame_ids()["ODONETD_SPEED"]
+    live_speed = [m for m in live if m.arbitration_id == speed_id]
+    assert len(live_speed) > 500
+    valid = [cf.decode_speed(bytes(m.data)) for m in live_speed]
+    assert sum(f.valid for f in valid) > 300
+    # the recording replays through the same core to the same frames (up to the last input,
+    # after which the live daemon's timeout frames depend on the wall clock)
+    rep = tmp_path / "replay.log"
+    r = subprocess.run([sys.executable, "-m", "odonetd", "replay", str(tmp_path / "rec"), "--config", str(cfg),
+                        "--out", str(rep)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    replayed = list(can.LogReader(str(rep)))
+    n = min(len(live), len(replayed)) - 60
+    assert n > 500
+    key = lambda m: (m.timestamp, m.arbitration_id, bytes(m.data))  # noqa: E731
+    assert [key(m) for m in live[:n]] == [key(m) for m in replayed[:n]]
+
+
+def test_daemon_refuses_to_start_without_its_model(tmp_path, tiny_model):
+    cfg = daemon_config(tmp_path, (tmp_path / "missing.onnx", tiny_model[1]), "/dev/null", "/dev/null")
+    r = subprocess.run([sys.executable, "-m", "odonetd", "run", "--config", str(cfg)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if "model" in ln]
+    assert lines and "missing.onnx" in lines[-1] and "not found" in lines[-1]
+
+
+def test_daemon_refuses_a_config_writable_by_others(tmp_path, tiny_model):
+    cfg = daemon_config(tmp_path, tiny_model, "/dev/null", "/dev/null")
+    os.chmod(cfg, 0o666)
+    r = subprocess.run([sys.executable, "-m", "odonetd", "run", "--config", str(cfg)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 1 and "writable by any user" in r.stderr

@@ -1,0 +1,145 @@
+"""Firmware clock -> GPS time: PPS fit with drift, coarse fallback, resets, jumps, wrap, holdover."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from odonetd.timesync import COARSE, HOLDOVER, SYNCED, UNSYNCED, TimeSync, TimeSyncConfig
+
+GPS0 = 2300 * 604800.0 + 100000.0  # GPS seconds at t = 0
+
+
+class Box:
+    """A firmware clock with offset and drift, a receiver with PPS and NAV-PVT, one host clock."""
+
+    def __init__(self, drift_ppm=40.0, fw0_us=123_456_789, rx_offset=5000.0, pvt_latency=0.045, seed=0,
+                 wrap_bits=32):
+        self.drift = drift_ppm * 1e-6
+        self.fw0_us = fw0_us
+        self.rx_offset = rx_offset  # host monotonic = true time + rx_offset
+        self.pvt_latency = pvt_latency
+        self.rng = random.Random(seed)
+        self.wrap = 1 << wrap_bits
+
+    def fw_us(self, t: float) -> int:
+        return int(round(self.fw0_us + t * (1 + self.drift) * 1e6)) % self.wrap
+
+    def events(self, t0: float, t1: float, pps=True, pvt_hz=5.0):
+        """(time, kind, args) for IMU at 50 Hz, PPS at whole seconds, NAV-PVT at pvt_hz."""
+        ev = []
+        k = int(t0 * 50)
+        while k / 50 < t1:
+            t = k / 50
+            ev.append((t + 0.001 + self.rng.random() * 0.004, "imu", (self.fw_us(t), t)))
+            k += 1
+        for s in range(int(t0) + 1, int(t1) + 1):
+            if pps:
+                ev.append((s + 0.003 + self.rng.random() * 0.002, "pps", (self.fw_us(s),)))
+        k = int(t0 * pvt_hz) + 1
+        while k / pvt_hz < t1:
+            t = k / pvt_hz
+            ev.append((t + self.pvt_latency + self.rng.random() * 0.01, "pvt", (GPS0 + t,)))
+            k += 1
+        ev.sort()
+        return [(rx + self.rx_offset, kind, args) for rx, kind, args in ev]
+
+
+def run(ts: TimeSync, events):
+    """Feed events; yields (true time, mapped time, state) per IMU sample."""
+    out = []
+    for rx, kind, args in events:
+        if kind == "imu":
+            mapped, state = ts.on_imu(args[0], rx)
+            out.append((GPS0 + args[1], mapped, state))
+        elif kind == "pps":
+            ts.on_pps(args[0], rx)
+        else:
+            ts.on_gnss_time(args[0], rx)
+    return out
+
+
+def test_pps_fit_maps_to_gps_within_microseconds_and_estimates_drift():
+    box = Box(drift_ppm=40.0)
+    ts = TimeSync()
+    out = run(ts, box.events(0.0, 30.0))
+    assert ts.state == SYNCED
+    late = [(true, m) for true, m, s in out if true > GPS0 + 5.0]
+    assert max(abs(m - true) for true, m in late) < 5e-6
+    assert ts.drift_ppm == pytest.approx(-40.0, abs=1.0)  # gps per fw second is 1/(1+drift)
+
+
+def test_coarse_before_pps_is_flagged_and_within_the_pvt_latency():
+    box = Box(pvt_latency=0.045)
+    ts = TimeSync()
+    out = run(ts, box.events(0.0, 10.0, pps=False))
+    assert ts.state == COARSE
+    errs = [m - true for true, m, s in out if s == COARSE and true > GPS0 + 2.0]
+    assert errs and max(abs(e) for e in errs) < 0.06
+    # and before any receiver time: receive clock, unsynced
+    ts2 = TimeSync()
+    out2 = run(ts2, [e for e in box.events(0.0, 2.0, pps=False) if e[1] == "imu"])
+    assert {s for _, _, s in out2} == {UNSYNCED}
+
+
+def test_firmware_reset_is_detected_and_resynced():
+    box = Box()
+    ts = TimeSync()
+    run(ts, box.events(0.0, 10.0))
+    epoch = ts.epoch
+    box.fw0_us = 1000 - int(10.0 * 1e6)  # the board restarts its counter near zero at t = 10 s
+    out = run(ts, box.events(10.0, 25.0))
+    assert ts.counters["fw_resets"] == 1
+    assert ts.epoch > epoch
+    assert any(e.kind == "fw_reset" for e in ts.pop_events())
+    assert ts.state == SYNCED
+    late = [(true, m) for true, m, s in out if true > GPS0 + 15.0]
+    assert max(abs(m - true) for true, m in late) < 5e-6
+
+
+def test_one_bad_pps_second_is_an_outlier_but_a_lasting_jump_is_followed():
+    box = Box()
+    ts = TimeSync()
+    run(ts, box.events(0.0, 10.0))
+    ts.pop_events()
+    # one PPS latched 30 ms late (a glitch): outlier, mapping unchanged
+    ev = box.events(10.0, 12.0)
+    ev = [(rx, k, (a[0] + 30000,) if k == "pps" and abs(rx - box.rx_offset - 11.004) < 0.01 else a) for rx, k, a in ev]
+    out = run(ts, ev)
+    assert ts.counters["pps_outliers"] == 1 and ts.counters["pps_jumps"] == 0
+    assert max(abs(m - t) for t, m, _ in out) < 5e-6
+    # the receiver's time moves by one second for good (a GNSS time jump): confirmed and followed
+    global GPS0
+    saved = GPS0
+    try:
+        GPS0 = saved + 1.0
+        out = run(ts, box.events(12.0, 22.0))
+    finally:
+        GPS0 = saved
+    assert ts.counters["pps_jumps"] == 1
+    assert any(e.kind == "pps_jump" for e in ts.pop_events())
+    assert abs(out[-1][1] - out[-1][0]) < 5e-6
+
+
+def test_32_bit_counter_wrap_is_continuous():
+    box = Box(fw0_us=(1 << 32) - 5_000_000)  # wraps 5 s in (a firmware with a 32-bit counter)
+    ts = TimeSync(TimeSyncConfig(fw_wrap_bits=32))
+    out = run(ts, box.events(0.0, 20.0))
+    assert ts.counters["fw_wraps"] == 1 and ts.counters["fw_resets"] == 0
+    late = [(true, m) for true, m, s in out if true > GPS0 + 3.0]
+    assert max(abs(m - true) for true, m in late) < 5e-6
+
+
+def test_pps_loss_holds_over_then_degrades():
+    cfg = TimeSyncConfig(holdover_s=5.0, pps_timeout_s=2.5)
+    box = Box()
+    ts = TimeSync(cfg)
+    run(ts, box.events(0.0, 10.0))
+    out = run(ts, box.events(10.0, 15.0, pps=False))
+    assert ts.state == HOLDOVER
+    assert max(abs(m - t) for t, m, s in out) < 1e-4  # the drift model keeps it close
+    run(ts, box.events(15.0, 20.0, pps=False))
+    assert ts.state == COARSE
+    run(ts, box.events(20.0, 25.0))
+    assert ts.state == SYNCED

@@ -1,0 +1,219 @@
+#!/usr/bin/env python3
+"""Benchmark of the processing core and the daemon (issue 5 / issue 6 form).
+
+    python tools/bench.py --json                 # all figures, one JSON object on stdout
+    python tools/bench.py --realtime-s 30        # longer real-time run
+
+Figures:
+
+- ``pipeline_us_per_sample``: p50 / p99 of the time of one ``ProcessingCore.feed("imu", frame)``
+  call carrying one IMU_SAMPLE frame: decode, time map, filter step, cleaning, OdoNet inference,
+  speed frame encoded (bytes in to CAN frame out), over the demo drive (5,800 samples);
+- ``replay_samples_per_s``: IMU samples per second of wall time replaying the demo drive's
+  recording through the core as fast as possible (GNSS included);
+- ``realtime_cpu_pct`` / ``rss_mb``: CPU (user + system, % of one core) and peak resident memory
+  of an ``odonetd run`` process fed in real time on two ptys (IMU 50 Hz + UBX) for
+  ``--realtime-s`` seconds, frames to a candump log; read from /proc;
+- ``first_frame_s``: from starting that process to its first valid speed frame (Python start-up,
+  model load, opening the inputs, one second of samples for the window; the inputs start
+  streaming when the process opens them); ``first_frame_after_data_s`` from the first input byte.
+
+The model is the shipped ``models/odonet.onnx`` unless ``--onnx``/``--card`` name another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from odonetd.config import config_from_mapping  # noqa: E402
+from odonetd.core import ProcessingCore, load_model  # noqa: E402
+from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG, ensure_demo_drive  # noqa: E402
+from odonetd.recorder import read_recording  # noqa: E402
+
+FEEDER = r"""
+import os, pickle, sys, time
+sched = pickle.load(open(sys.argv[1], "rb"))
+fds = {"imu": int(sys.argv[2]), "gnss": int(sys.argv[3])}
+t0 = time.monotonic()
+for t, src, data in sched:
+    d = t - (time.monotonic() - t0)
+    if d > 0:
+        time.sleep(d)
+    os.write(fds[src], data)
+"""
+
+
+def cfg_mapping(onnx: Path, card: Path) -> dict:
+    return {
+        "speed": {"model": {"onnx_path": str(onnx), "card_path": str(card)}},
+        "nav": {"imu": {"sample_convention": "average"},
+                "lever_arms": {"gnss_antenna_v_m": list(ANTENNA_FROM_IMU_V), "wheel_point_v_m": [-x for x in IMU_FROM_AXLE_V]},
+                "mounting": {"euler_deg": list(MOUNTING_DEG), "status": "fine"}},
+    }
+
+
+def bench_core(records, onnx: Path, card: Path) -> dict:
+    cfg = config_from_mapping(cfg_mapping(onnx, card))
+    core = ProcessingCore(cfg, load_model(cfg))
+    per: list[float] = []
+    n_imu = 0
+    t0 = time.perf_counter()
+    for r in records:
+        if r.source == "note":
+            continue
+        a = time.perf_counter()
+        outs = core.feed(r.source, r.payload, r.t_rx)
+        b = time.perf_counter()
+        core.tick(r.t_rx)
+        if r.source == "imu" and r.payload[3] == 0x01:  # an IMU_SAMPLE frame
+            n_imu += 1
+            if any(getattr(o, "name", "") == "speed" for o in outs):
+                per.append((b - a) * 1e6)
+    wall = time.perf_counter() - t0
+    return {
+        "pipeline_us_per_sample": {"p50": round(float(np.percentile(per, 50)), 1),
+                                   "p99": round(float(np.percentile(per, 99)), 1)},
+        "replay_samples_per_s": round(n_imu / wall, 1),
+        "samples": n_imu,
+    }
+
+
+def _proc_cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _proc_rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def bench_realtime(records, onnx: Path, card: Path, seconds: float) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="odonetd-bench-"))
+    ptys = {}
+    for name in ("imu", "gnss"):
+        m, s = os.openpty()
+        tty.setraw(m)
+        ptys[name] = (m, os.ttyname(s))
+        os.close(s)
+    m = cfg_mapping(onnx, card)
+    m.update({
+        "inputs": {"imu": {"port": ptys["imu"][1], "idle_reopen_s": 0.0}, "gnss": {"port": ptys["gnss"][1], "idle_reopen_s": 0.0}},
+        "output": {"interface": "candump-log", "log_path": str(tmp / "can.log")},
+        "recorder": {"enabled": True, "directory": str(tmp / "rec")},
+        "persistence": {"state_file": str(tmp / "state.json")},
+        "health": {"metrics_file": str(tmp / "metrics.json"), "metrics_period_s": 0.1},
+    })
+    cfg_path = tmp / "odonetd.yaml"
+    cfg_path.write_text(yaml.safe_dump(m))
+    recs = [r for r in records if r.source != "note"]
+    t_first = recs[0].t_rx
+    sched = [(r.t_rx - t_first, r.source, r.payload) for r in recs if r.t_rx - t_first <= seconds]
+    sched_file = tmp / "sched.pkl"
+    pickle.dump(sched, open(sched_file, "wb"))
+    t_start = time.monotonic()
+    d = subprocess.Popen([sys.executable, "-m", "odonetd", "run", "--config", str(cfg_path)], cwd=tmp,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    feeder = None
+    first_frame = first_data = None
+    cpu0 = None
+    rss = 0.0
+    try:
+        # stream as soon as the daemon holds both ports open (its READY condition)
+        while time.monotonic() - t_start < 60:
+            if d.poll() is not None:
+                raise RuntimeError(f"odonetd run exited: {d.stderr.read().decode()[-500:]}")
+            try:
+                doc = json.loads((tmp / "metrics.json").read_text())
+                if all(v == "open" for v in doc.get("inputs", {}).values()) and len(doc.get("inputs", {})) == 2:
+                    break
+            except (FileNotFoundError, json.JSONDecodeError):
+                pass
+            time.sleep(0.02)
+        first_data = time.monotonic()
+        feeder = subprocess.Popen([sys.executable, "-c", FEEDER, str(sched_file), str(ptys["imu"][0]), str(ptys["gnss"][0])],
+                                  pass_fds=(ptys["imu"][0], ptys["gnss"][0]))
+        warm_at = first_data + 5.0  # CPU measured after the start-up transient
+        while feeder.poll() is None:
+            now = time.monotonic()
+            if first_frame is None:
+                try:
+                    doc = json.loads((tmp / "metrics.json").read_text())
+                    if doc["counters"].get("out.speed_valid", 0) > 0:
+                        first_frame = now
+                except (FileNotFoundError, json.JSONDecodeError, KeyError):
+                    pass
+            if cpu0 is None and now >= warm_at:
+                cpu0 = (now, _proc_cpu_s(d.pid))
+            rss = max(rss, _proc_rss_mb(d.pid))
+            time.sleep(0.02)
+        cpu1 = (time.monotonic(), _proc_cpu_s(d.pid))
+        rss = max(rss, _proc_rss_mb(d.pid))
+    finally:
+        if feeder is not None and feeder.poll() is None:
+            feeder.kill()
+        d.send_signal(signal.SIGTERM)
+        try:
+            d.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            d.kill()
+        for mfd, _ in ptys.values():
+            os.close(mfd)
+    cpu_pct = 100.0 * (cpu1[1] - cpu0[1]) / (cpu1[0] - cpu0[0]) if cpu0 else float("nan")
+    return {
+        "realtime_cpu_pct": round(cpu_pct, 1),
+        "rss_mb": round(rss, 1),
+        "first_frame_s": round(first_frame - t_start, 2) if first_frame else None,
+        "first_frame_after_data_s": round(first_frame - first_data, 2) if first_frame else None,
+        "realtime_s": seconds,
+        "daemon_exit": d.returncode,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--onnx", type=Path, default=REPO / "models" / "odonet.onnx")
+    ap.add_argument("--card", type=Path, default=REPO / "models" / "odonet.json")
+    ap.add_argument("--realtime-s", type=float, default=20.0, help="length of the real-time run (0: skip it)")
+    args = ap.parse_args(argv)
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)
+    if not args.onnx.is_file():
+        print(f"bench: no model at {args.onnx} (train one, or give --onnx/--card)", file=sys.stderr)
+        return 1
+    _, rec = ensure_demo_drive()
+    records = list(read_recording(rec))
+    out = bench_core(records, args.onnx, args.card)
+    if args.realtime_s > 0:
+        out.update(bench_realtime(records, args.onnx, args.card, args.realtime_s))
+    out["machine"] = f"{os.uname().machine}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
