@@ -1,0 +1,247 @@
+"""Configuration of the navigation core (:class:`NavConfig` and its sections).
+
+Defaults are the OdoNet paper's measurement standard deviations (NHC and ZUPT 0.1 m/s, ZARU
+0.1 deg/s, pseudo-odometer 0.3 m/s, wheel odometer 0.1 m/s, GNSS used below 1 m, gate 3.84) and
+IMU noise for a consumer MEMS IMU of the Xsens DOT class. The DOT's data sheet gives a gyro noise
+density of about 0.007 deg/s/sqrt(Hz) (ARW 0.42 deg/sqrt(h)), an accelerometer noise density of
+about 120 ug/sqrt(Hz) (VRW 0.07 m/s/sqrt(h)) and an in-run gyro bias stability of about 10 deg/h.
+In a car, engine vibration dominates: on the WID drives (a DOT on a Skoda body, idling) the 1 s
+means of the gyro and accelerometer scatter like white noise of 0.5-1.0 deg/sqrt(h) and
+0.1-0.5 m/s/sqrt(h) (tools/nav_real_drives.py --noise prints this); the defaults (ARW 1.0,
+VRW 0.3) are these in-vehicle values, not the data sheet's. The biases are modelled as
+first-order Gauss-Markov processes with a steady-state sigma of 20 deg/h and 1 mg over one hour,
+which also covers temperature drift over a drive. The turn-on bias is a separate, larger initial
+uncertainty (0.3 deg/s, 0.3 m/s^2 = 30 mg: consumer parts are specified at +-40 mg) unless a
+persisted estimate is restored.
+
+Lever arms are given in the VEHICLE frame (forward, right, down, metres, from the IMU), because
+that is what can be measured with a tape in a car whatever way the sensor is mounted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from odonetd.params import param, section
+
+
+@dataclass(frozen=True)
+class ImuNoiseConfig:
+    arw_deg_per_sqrt_h: float = param(1.0, lo=1e-4, hi=100.0, unit="deg/sqrt(h)", doc="gyro angle random walk")
+    vrw_mps_per_sqrt_h: float = param(0.3, lo=1e-5, hi=100.0, unit="m/s/sqrt(h)", doc="accelerometer velocity random walk")
+    gyro_bias_sd_deg_per_h: float = param(
+        20.0, lo=0.0, hi=1e5, unit="deg/h", doc="gyro bias instability: steady-state sigma of the Gauss-Markov bias"
+    )
+    accel_bias_sd_mg: float = param(
+        1.0, lo=0.0, hi=1e3, unit="mg", doc="accel bias instability: steady-state sigma of the Gauss-Markov bias"
+    )
+    gyro_bias_tau_s: float = param(3600.0, lo=1.0, hi=1e7, unit="s", doc="gyro bias correlation time")
+    accel_bias_tau_s: float = param(3600.0, lo=1.0, hi=1e7, unit="s", doc="accel bias correlation time")
+    gyro_bias_init_sd_deg_per_s: float = param(
+        0.3, lo=1e-5, hi=10.0, unit="deg/s", doc="initial gyro bias uncertainty (turn-on bias) when none is restored"
+    )
+    accel_bias_init_sd_mps2: float = param(
+        0.3, lo=1e-5, hi=5.0, unit="m/s^2", doc="initial accel bias uncertainty when none is restored"
+    )
+    sample_convention: Literal["instant", "average"] = param(
+        "instant",
+        doc="instant: a sample is the value at its stamp (trapezoid between samples); "
+        "average: the mean over the interval ending at its stamp (increment = sample * dt)",
+    )
+    max_gap_s: float = param(
+        0.1, lo=0.001, hi=5.0, unit="s", doc="an IMU gap longer than this is not integrated across (counted)"
+    )
+
+
+@dataclass(frozen=True)
+class LeverArmConfig:
+    gnss_antenna_v_m: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="m", doc="IMU to GNSS antenna phase centre, vehicle frame (forward, right, down)"
+    )
+    wheel_point_v_m: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0),
+        unit="m",
+        doc="IMU to the speed/NHC measurement point (rear axle centre on the ground), vehicle frame",
+    )
+
+
+@dataclass(frozen=True)
+class GnssUpdateConfig:
+    enabled: bool = param(True, doc="use GNSS position fixes")
+    max_sd_m: float = param(1.0, lo=0.0, hi=100.0, unit="m", doc="use a fix only when its horizontal std is below this")
+    fix_types: tuple[str, ...] = param(
+        ("rtk_fixed", "rtk_float", "dgnss", "single"),
+        doc="fix types that may be used (of none, dead_reckoning, single, dgnss, rtk_float, rtk_fixed)",
+    )
+    fallback_sd_rtk_fixed_m: float = param(0.05, lo=0.001, hi=100.0, unit="m", doc="std assumed for an RTK fixed fix without std")
+    fallback_sd_rtk_float_m: float = param(0.5, lo=0.001, hi=100.0, unit="m", doc="std assumed for an RTK float fix without std")
+    fallback_sd_other_m: float = param(3.0, lo=0.001, hi=100.0, unit="m", doc="std assumed for other fixes without std")
+    min_sd_m: float = param(
+        0.02, lo=0.0, hi=10.0, unit="m", doc="floor on the std used (receivers' RTK std is often optimistic)"
+    )
+    max_latency_s: float = param(
+        0.5, lo=0.0, hi=5.0, unit="s", doc="a fix older than the IMU by up to this is still applied at its time"
+    )
+    timeout_s: float = param(2.0, lo=0.1, hi=60.0, unit="s", doc="fusion mode is dead_reckoning after this without a used fix")
+
+
+@dataclass(frozen=True)
+class NhcConfig:
+    enabled: bool = param(True, doc="apply the non-holonomic constraint (zero lateral and vertical velocity)")
+    sigma_mps: float = param(0.1, lo=1e-3, hi=10.0, unit="m/s", doc="std of the lateral and vertical zero velocity (paper)")
+    interval_s: float = param(
+        0.1,
+        lo=0.0,
+        hi=10.0,
+        unit="s",
+        doc="minimum time between NHC updates (0: every IMU sample); its violations (suspension, slip) are "
+        "correlated in time, so 10 Hz avoids over-confidence (it did better on the real drives)",
+    )
+
+
+@dataclass(frozen=True)
+class OdometerConfig:
+    pseudo_sigma_mps: float = param(0.3, lo=1e-3, hi=10.0, unit="m/s", doc="default std of the learned pseudo-odometer (paper)")
+    wheel_sigma_mps: float = param(0.1, lo=1e-3, hi=10.0, unit="m/s", doc="default std of a wheel odometer (paper)")
+    max_age_s: float = param(0.2, lo=0.0, hi=5.0, unit="s", doc="a speed older than this when it arrives is dropped (counted)")
+    scale_init_sd: float = param(0.1, lo=1e-5, hi=1.0, doc="initial std of the pseudo-odometer scale factor error")
+    offset_init_sd_mps: float = param(0.3, lo=1e-5, hi=10.0, unit="m/s", doc="initial std of the pseudo-odometer offset")
+    scale_rw_per_sqrt_s: float = param(
+        1e-3, lo=0.0, hi=1.0, unit="1/sqrt(s)", doc="random walk of the scale factor while it is estimated"
+    )
+    offset_rw_mps_per_sqrt_s: float = param(
+        2e-3, lo=0.0, hi=1.0, unit="m/s/sqrt(s)", doc="random walk of the offset while it is estimated"
+    )
+    hold_after_gnss_s: float = param(
+        1.0,
+        lo=0.0,
+        hi=60.0,
+        unit="s",
+        doc="scale and offset are estimated only within this time of a used GNSS fix, otherwise held",
+    )
+
+
+@dataclass(frozen=True)
+class ZuptConfig:
+    enabled: bool = param(True, doc="apply ZUPT and ZARU while the vehicle is flagged stationary")
+    zupt_sigma_mps: float = param(0.1, lo=1e-4, hi=10.0, unit="m/s", doc="std of the zero velocity (paper)")
+    zaru_sigma_deg_per_s: float = param(0.1, lo=1e-4, hi=10.0, unit="deg/s", doc="std of the zero angular rate (paper)")
+    interval_s: float = param(
+        0.1,
+        lo=0.0,
+        hi=10.0,
+        unit="s",
+        doc="time between ZUPT/ZARU updates (0: every sample); ZARU uses the mean rate over it",
+    )
+
+
+@dataclass(frozen=True)
+class GatingConfig:
+    nis_threshold: float = param(
+        3.84, lo=0.1, hi=1e6, doc="a component with y^2/S above this is rejected (3.84 = chi-square 1 dof, 95 %)"
+    )
+    soft_after: int = param(
+        5,
+        lo=0,
+        hi=1000,
+        doc="after this many consecutive rejections of a component (0: never), the next one is used with its "
+        "variance inflated so that its NIS equals the gate (protects against gate lock-out; counted)",
+    )
+    gnss_step_m: float = param(
+        0.3,
+        lo=0.01,
+        hi=100.0,
+        unit="m",
+        doc="a GNSS innovation that steps by more than this (or 5 sigma) between consecutive fixes marks a "
+        "glitch: whole fixes are left out until one passes the gate in every component (or gnss_glitch_s)",
+    )
+    gnss_glitch_s: float = param(
+        3.0,
+        lo=0.0,
+        hi=600.0,
+        unit="s",
+        doc="after a glitch, fixes are left out at most this long; then gated (and soft-used) again",
+    )
+    gnss_reset_after_s: float = param(
+        10.0,
+        lo=0.5,
+        hi=3600.0,
+        unit="s",
+        doc="after GNSS is rejected this long without a fix used, position and velocity are reset to GNSS",
+    )
+
+
+@dataclass(frozen=True)
+class MountingConfig:
+    euler_deg: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="deg", doc="initial C_bv (IMU body to vehicle) as ZYX Euler (roll, pitch, yaw)"
+    )
+    status: Literal["none", "coarse", "fine"] = param(
+        "none", doc="how well euler_deg is known: none (a guess), coarse (a few deg), fine (a fraction of a deg)"
+    )
+    online: bool = param(True, doc="refine the pitch and heading mounting angles online (2 filter states)")
+    init_sd_none_deg: float = param(5.0, lo=0.01, hi=30.0, unit="deg", doc="initial std of the online states for status none")
+    init_sd_coarse_deg: float = param(2.0, lo=0.01, hi=30.0, unit="deg", doc="initial std for status coarse")
+    init_sd_fine_deg: float = param(0.3, lo=0.001, hi=30.0, unit="deg", doc="initial std for status fine")
+    coarse_below_deg: float = param(2.0, lo=0.001, hi=30.0, unit="deg", doc="status coarse once both stds are below this")
+    fine_below_deg: float = param(0.5, lo=0.001, hi=30.0, unit="deg", doc="status fine once both stds are below this")
+    rw_deg_per_sqrt_h: float = param(
+        0.1, lo=0.0, hi=100.0, unit="deg/sqrt(h)", doc="random walk of the mounting angles while estimated"
+    )
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    level_window_s: float = param(1.0, lo=0.1, hi=60.0, unit="s", doc="stationary IMU averaging time for roll and pitch")
+    static_speed_mps: float = param(
+        0.2, lo=0.0, hi=2.0, unit="m/s", doc="GNSS speed below which the vehicle counts as stationary for levelling"
+    )
+    static_gyro_max_deg_per_s: float = param(
+        3.0, lo=0.01, hi=90.0, unit="deg/s", doc="largest bias-free rate norm allowed in the levelling window"
+    )
+    static_accel_sd_max_mps2: float = param(
+        0.5, lo=0.001, hi=10.0, unit="m/s^2", doc="largest specific force std allowed in the levelling window"
+    )
+    course_speed_mps: float = param(
+        2.0, lo=0.3, hi=50.0, unit="m/s", doc="GNSS speed above which the course gives the vehicle heading"
+    )
+    course_baseline_s: float = param(
+        0.4, lo=0.05, hi=5.0, unit="s", doc="time between the two positions that give the course when velocity is missing"
+    )
+    course_consistency_deg: float = param(
+        5.0, lo=0.1, hi=90.0, unit="deg", doc="two successive course estimates must agree this well"
+    )
+    level_sd_deg: float = param(2.0, lo=0.01, hi=30.0, unit="deg", doc="initial roll/pitch std after levelling")
+    heading_sd_deg: float = param(3.0, lo=0.01, hi=90.0, unit="deg", doc="initial heading std from the GNSS course")
+    position_sd_m: float = param(0.0, lo=0.0, hi=1e4, unit="m", doc="initial position std (0: the fix's own std)")
+    velocity_sd_mps: float = param(0.3, lo=1e-3, hi=100.0, unit="m/s", doc="initial velocity std")
+    estimate_gyro_bias: bool = param(True, doc="take the initial gyro bias from the stationary levelling window")
+    gyro_bias_deg_per_s: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="deg/s", doc="initial gyro bias (body frame) when none is restored or estimated"
+    )
+    accel_bias_mps2: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="m/s^2", doc="initial accel bias (body frame) when none is restored"
+    )
+
+
+@dataclass(frozen=True)
+class CovarianceConfig:
+    min_variance: float = param(1e-14, lo=0.0, hi=1.0, doc="floor on every diagonal element of P")
+    pd_check_every: int = param(50, lo=1, hi=100000, doc="check P positive definite (Cholesky) every this many steps")
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    """Root of the navigation core's configuration (composed into the daemon's config as ``nav``)."""
+
+    imu: ImuNoiseConfig = section(ImuNoiseConfig, "IMU noise and bias model")
+    lever_arms: LeverArmConfig = section(LeverArmConfig, "lever arms from the IMU, vehicle frame")
+    gnss: GnssUpdateConfig = section(GnssUpdateConfig, "GNSS position update")
+    nhc: NhcConfig = section(NhcConfig, "non-holonomic constraint")
+    odometer: OdometerConfig = section(OdometerConfig, "forward speed updates (pseudo-odometer and wheel odometer)")
+    zupt: ZuptConfig = section(ZuptConfig, "zero velocity and zero angular rate updates")
+    gating: GatingConfig = section(GatingConfig, "innovation gating")
+    mounting: MountingConfig = section(MountingConfig, "IMU-to-vehicle mounting rotation")
+    init: InitConfig = section(InitConfig, "initial alignment")
+    covariance: CovarianceConfig = section(CovarianceConfig, "covariance conditioning")

@@ -1,0 +1,318 @@
+"""The 19-state error-state extended Kalman filter of the navigation core.
+
+Error state ``dx`` (all errors are ESTIMATE minus TRUE, Shin 2001 / KF-GINS):
+
+====  =========  ===========================================================================
+idx   name       definition
+====  =========  ===========================================================================
+0-2   dr_n       position error, NED metres: ``dr = D (llh_hat - llh)``, D = diag(R_M+h, (R_N+h)cos L, -1)
+3-5   dv_n       velocity error, NED m/s: ``v_hat - v``
+6-8   phi        attitude error (phi-angle, n-frame): ``C_bn_hat = (I - [phi x]) C_bn``
+9-11  db_g       gyro bias error, body rad/s: ``b_g_hat - b_g``
+12-14 db_a       accel bias error, body m/s^2: ``b_a_hat - b_a``
+15    ds         pseudo-odometer scale factor error ``s_hat - s`` (speed = (1 + s) v_fwd + o)
+16    do         pseudo-odometer offset error ``o_hat - o``, m/s
+17    dm_pitch   mounting error about the vehicle y axis, rad  } ``C_bv_hat = (I - [mu x]) C_bv``
+18    dm_yaw     mounting error about the vehicle z axis, rad  }  with ``mu = (0, dm_pitch, dm_yaw)``
+====  =========  ===========================================================================
+
+The attitude error uses the phi-angle (true-frame) formulation with the full transport-rate
+coupling; the psi-angle model the paper names differs from it by the position-angle error
+(about 1e-7 rad per metre), which is far below a MEMS IMU's attitude error.
+
+Closed-loop feedback (:func:`correction` in the navigator) subtracts ``dx`` from the nominal state
+after every update, so the filter's error mean is zero before each update.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from odonetd.nav import earth
+from odonetd.nav.ins import gravity, radii
+from odonetd.nav.rotation import quat_conjugate, quat_multiply, quat_to_rotvec, rotvec_to_quat
+
+Array = np.ndarray
+
+N = 19
+POS = slice(0, 3)
+VEL = slice(3, 6)
+ATT = slice(6, 9)
+BG = slice(9, 12)
+BA = slice(12, 15)
+ODO_SCALE = 15
+ODO_OFFSET = 16
+MOUNT_PITCH = 17
+MOUNT_YAW = 18
+MOUNT = slice(17, 19)
+STATE_NAMES = (
+    "dr_n", "dr_e", "dr_d", "dv_n", "dv_e", "dv_d", "phi_n", "phi_e", "phi_d",
+    "dbg_x", "dbg_y", "dbg_z", "dba_x", "dba_y", "dba_z", "odo_scale", "odo_offset", "mount_pitch", "mount_yaw",
+)  # fmt: skip
+
+_WIE = earth.OMEGA_IE
+
+# flat indices of the entries of F that change from step to step (filled by fill_dynamics)
+_BLOCKS = ((0, 0), (0, 3), (3, 0), (3, 3), (3, 6), (3, 12), (6, 0), (6, 3), (6, 6), (6, 9))
+_IDX = np.array([(r + i) * N + (c + j) for (r, c) in _BLOCKS for i in range(3) for j in range(3)])
+
+
+def dynamics_matrix(
+    lat: float, h: float, v_n, C_bn: Array, f_b, tau_g_s: float, tau_a_s: float, out: Array | None = None
+) -> Array:
+    """Continuous-time error dynamics ``F`` (19x19) at the nominal state (KF-GINS insPropagation).
+
+    ``f_b`` is the bias-compensated specific force in the body frame. Signs follow the error
+    definitions in the module docstring (bias errors estimate-minus-true, hence +C_bn into phi and
+    -C_bn into dv).
+    """
+    F = np.zeros((N, N)) if out is None else out
+    vn, ve, vd = float(v_n[0]), float(v_n[1]), float(v_n[2])
+    rm, rn = radii(lat)
+    rmh, rnh = rm + h, rn + h
+    sl, cl = math.sin(lat), math.cos(lat)
+    tl = sl / cl
+    g = gravity(lat, h)
+    c = C_bn
+    fn0 = c[0, 0] * f_b[0] + c[0, 1] * f_b[1] + c[0, 2] * f_b[2]
+    fn1 = c[1, 0] * f_b[0] + c[1, 1] * f_b[1] + c[1, 2] * f_b[2]
+    fn2 = c[2, 0] * f_b[0] + c[2, 1] * f_b[1] + c[2, 2] * f_b[2]
+    w_in0 = _WIE * cl + ve / rnh
+    w_in1 = -vn / rmh
+    w_in2 = -_WIE * sl - ve * tl / rnh
+    c00, c01, c02 = float(c[0, 0]), float(c[0, 1]), float(c[0, 2])
+    c10, c11, c12 = float(c[1, 0]), float(c[1, 1]), float(c[1, 2])
+    c20, c21, c22 = float(c[2, 0]), float(c[2, 1]), float(c[2, 2])
+    vals = [
+        # F_rr
+        -vd / rmh, 0.0, vn / rmh,
+        ve * tl / rnh, -(vd + vn * tl) / rnh, ve / rnh,
+        0.0, 0.0, 0.0,
+        # F_rv = I
+        1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0,
+        # F_vr
+        -2 * ve * _WIE * cl / rmh - ve * ve / (rmh * rnh * cl * cl), 0.0, vn * vd / (rmh * rmh) - ve * ve * tl / (rnh * rnh),
+        2 * _WIE * (vn * cl - vd * sl) / rmh + vn * ve / (rmh * rnh * cl * cl), 0.0, (ve * vd + vn * ve * tl) / (rnh * rnh),
+        2 * _WIE * ve * sl / rmh, 0.0, -ve * ve / (rnh * rnh) - vn * vn / (rmh * rmh) + 2 * g / (math.sqrt(rm * rn) + h),
+        # F_vv
+        vd / rmh, -2 * (_WIE * sl + ve * tl / rnh), vn / rmh,
+        2 * _WIE * sl + ve * tl / rnh, (vd + vn * tl) / rnh, 2 * _WIE * cl + ve / rnh,
+        -2 * vn / rmh, -2 * (_WIE * cl + ve / rnh), 0.0,
+        # F_vphi = [f_n x]
+        0.0, -fn2, fn1, fn2, 0.0, -fn0, -fn1, fn0, 0.0,
+        # F_v,ba = -C_bn
+        -c00, -c01, -c02, -c10, -c11, -c12, -c20, -c21, -c22,
+        # F_phi,r
+        -_WIE * sl / rmh, 0.0, ve / (rnh * rnh),
+        0.0, 0.0, -vn / (rmh * rmh),
+        -_WIE * cl / rmh - ve / (rmh * rnh * cl * cl), 0.0, -ve * tl / (rnh * rnh),
+        # F_phi,v
+        0.0, 1.0 / rnh, 0.0, -1.0 / rmh, 0.0, 0.0, 0.0, -tl / rnh, 0.0,
+        # F_phiphi = -[w_in x]
+        0.0, w_in2, -w_in1, -w_in2, 0.0, w_in0, w_in1, -w_in0, 0.0,
+        # F_phi,bg = +C_bn
+        c00, c01, c02, c10, c11, c12, c20, c21, c22,
+    ]  # fmt: skip
+    F.flat[_IDX] = vals
+    if out is None or F[9, 9] == 0.0:
+        F[BG, BG] = np.eye(3) * (-1.0 / tau_g_s)
+        F[BA, BA] = np.eye(3) * (-1.0 / tau_a_s)
+    return F
+
+
+def _inv_small(S: Array) -> Array:
+    """Inverse of a 1x1, 2x2 or 3x3 symmetric positive definite matrix (adjugate; general solve above)."""
+    m = S.shape[0]
+    if m == 1:
+        return 1.0 / S
+    if m == 2:
+        (a, b), (c, d) = S.tolist()
+        det = a * d - b * c
+        return np.array(((d / det, -b / det), (-c / det, a / det)))
+    if m == 3:
+        (a, b, c), (d, e, f), (g, h, i) = S.tolist()
+        A_, B_, C_ = e * i - f * h, -(d * i - f * g), d * h - e * g
+        det = a * A_ + b * B_ + c * C_
+        r = 1.0 / det
+        return np.array(
+            (
+                (A_ * r, -(b * i - c * h) * r, (b * f - c * e) * r),
+                (B_ * r, (a * i - c * g) * r, -(a * f - c * d) * r),
+                (C_ * r, -(a * h - b * g) * r, (a * e - b * d) * r),
+            )
+        )
+    return np.linalg.inv(S)
+
+
+class Ekf:
+    """Covariance bookkeeping of the error-state filter (the nominal state lives in the navigator).
+
+    ``predict`` uses ``Phi = I + F dt`` and ``Q = diag(q) dt`` (the white-noise densities in ``q``
+    are isotropic per 3-block, so ``G Qc G^T = Qc``). ``update`` gates each component by its
+    normalised innovation squared and applies the rest in Joseph form.
+    """
+
+    def __init__(self, P0: Array, q_density: Array, tau_g_s: float, tau_a_s: float, min_variance: float = 1e-14):
+        P0 = np.array(P0, dtype=float)
+        if P0.shape != (N, N):
+            raise ValueError(f"Ekf: P0 has shape {P0.shape}, expected ({N}, {N})")
+        self.P = 0.5 * (P0 + P0.T)
+        self.q_density = np.array(q_density, dtype=float)
+        self.tau_g_s = float(tau_g_s)
+        self.tau_a_s = float(tau_a_s)
+        self.min_variance = float(min_variance)
+        self._F = np.zeros((N, N))
+        self._I = np.eye(N)
+        self._diag = np.arange(N) * (N + 1)
+        self.repairs = 0
+
+    def predict(self, lat: float, h: float, v_n, C_bn: Array, f_b, dt: float, q_density: Array | None = None) -> None:
+        """Propagate P over ``dt`` seconds; ``q_density`` (N,) replaces the default noise densities."""
+        if dt <= 0.0:
+            return
+        F = dynamics_matrix(lat, h, v_n, C_bn, f_b, self.tau_g_s, self.tau_a_s, out=self._F)
+        Phi = self._I + F * dt
+        q = (self.q_density if q_density is None else q_density) * dt
+        P = Phi @ self.P @ Phi.T
+        P.flat[self._diag] += q
+        self.P = P
+
+    def add_noise(self, var: Array) -> None:
+        self.P.flat[self._diag] += var
+
+    def update(
+        self,
+        y: Array,
+        H: Array,
+        r: Array,
+        gate: float,
+        held: Array | None = None,
+        soft: Array | None = None,
+    ) -> tuple[Array | None, Array, Array]:
+        """Gated Joseph-form update with innovation ``y = h(x_hat) - z`` and Jacobian ``H = dh/d(dx)``.
+
+        ``r`` are the measurement variances (diagonal R). A component whose NIS ``y_i^2 / S_ii``
+        exceeds ``gate`` is left out. ``held`` (bool, N) marks states held (Schmidt "consider"
+        states): their gain is zero, their uncertainty still enters S, and the Joseph form keeps P
+        right for that suboptimal gain. ``soft`` (bool, m) marks components that, if over the gate,
+        are used anyway with ``r`` inflated so that their NIS equals the gate.
+        Returns ``(dx or None, nis, accepted)``; ``accepted`` is False for soft-used components.
+        """
+        P = self.P
+        PHt = P @ H.T
+        hph = (H * PHt.T).sum(axis=1)
+        s_diag = hph + r
+        nis = y * y / s_diag
+        accepted = nis <= gate
+        if soft is not None and soft.any():
+            inflate = soft & ~accepted
+            if inflate.any():
+                r = r.copy()
+                r[inflate] = y[inflate] ** 2 / gate - hph[inflate]
+                use = accepted | inflate
+                return self._apply(y, H, r, PHt, use, held), nis, accepted
+        if not accepted.any():
+            return None, nis, accepted
+        return self._apply(y, H, r, PHt, accepted, held), nis, accepted
+
+    def _apply(self, y: Array, H: Array, r: Array, PHt: Array, use: Array, held: Array | None) -> Array:
+        P = self.P
+        m = int(use.sum())
+        if m < len(y):
+            H = H[use]
+            y = y[use]
+            r = r[use]
+            PHt = PHt[:, use]
+        S = H @ PHt
+        S.flat[:: m + 1] += r
+        K = PHt @ _inv_small(S)
+        if held is not None:
+            K[held] = 0.0
+        dx = K @ y
+        A = self._I - K @ H
+        # Joseph form; symmetrised once per step in condition()
+        self.P = A @ P @ A.T + (K * r) @ K.T
+        return dx
+
+    def condition(self, full_check: bool) -> bool:
+        """Symmetrise, floor the diagonal, and (if ``full_check``) verify P is positive definite.
+
+        Returns True when P had to be repaired.
+        """
+        P = self.P = 0.5 * (self.P + self.P.T)
+        d = P.flat[self._diag]
+        repaired = False
+        if not np.all(np.isfinite(d)):
+            raise FloatingPointError("Ekf: covariance has non-finite elements")
+        if (d < self.min_variance).any():
+            P.flat[self._diag] = np.maximum(d, self.min_variance)
+            repaired = True
+        if full_check:
+            try:
+                np.linalg.cholesky(P)
+            except np.linalg.LinAlgError:
+                w, V = np.linalg.eigh(P)
+                w = np.maximum(w, self.min_variance)
+                P = (V * w) @ V.T
+                P = 0.5 * (P + P.T)
+                repaired = True
+            self.P = P
+        if repaired:
+            self.repairs += 1
+        return repaired
+
+    def reset_block(self, idx: slice | list[int], variances) -> None:
+        """Forget the correlations of the states ``idx`` and give them new variances."""
+        ii = np.arange(N)[idx]
+        self.P[ii, :] = 0.0
+        self.P[:, ii] = 0.0
+        self.P[ii, ii] = variances
+
+
+# --- mapping between the nominal state and the error state -----------------------------------
+
+
+def correct(state, dx: Array):
+    """Closed-loop feedback: the nominal state with the estimated errors ``dx[0:15]`` removed.
+
+    (``llh -= D^-1 dr``, ``v -= dv``, ``C_bn <- Exp(phi) C_bn``, ``b -= db``; Shin 2001 eq. 3.71.)
+    The odometer and mounting entries are fed back by the navigator, which owns those estimates.
+    """
+    from odonetd.nav.ins import NavState, _qmul, _rotvec_quat
+
+    d = dx.tolist()
+    lat, lon, h = state.llh.tolist()
+    rm, rn = radii(lat)
+    llh = np.array((lat - d[0] / (rm + h), lon - d[1] / ((rn + h) * math.cos(lat)), h + d[2]))
+    w, x, y, z = _qmul(_rotvec_quat(d[6], d[7], d[8]), state.q_bn.tolist())
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    vn, ve, vd = state.v_n.tolist()
+    g0, g1, g2 = state.b_g.tolist()
+    a0, a1, a2 = state.b_a.tolist()
+    return NavState(
+        state.t_s,
+        llh,
+        np.array((vn - d[3], ve - d[4], vd - d[5])),
+        np.array((w * n, x * n, y * n, z * n)),
+        np.array((g0 - d[9], g1 - d[10], g2 - d[11])),
+        np.array((a0 - d[12], a1 - d[13], a2 - d[14])),
+    )
+
+
+def perturb(state, dx: Array):
+    """The state whose error relative to ``state`` is ``dx[0:15]`` (inverse of :func:`error`; for tests)."""
+    return correct(state, dx)
+
+
+def error(hat, true) -> Array:
+    """The error state ``dx[0:15]`` of the estimate ``hat`` relative to ``true`` (for tests)."""
+    lat, h = float(hat.llh[0]), float(hat.llh[2])
+    rm, rn = radii(lat)
+    d = hat.llh - true.llh
+    dr = np.array((d[0] * (rm + h), d[1] * (rn + h) * math.cos(lat), -d[2]))
+    phi = quat_to_rotvec(quat_multiply(true.q_bn, quat_conjugate(hat.q_bn)))
+    return np.concatenate((dr, hat.v_n - true.v_n, phi, hat.b_g - true.b_g, hat.b_a - true.b_a))

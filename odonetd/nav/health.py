@@ -1,0 +1,96 @@
+"""Health of the navigation filter: per-update acceptance counters and innovation test ratios.
+
+The test ratio of an update is ``max_i(NIS_i) / gate`` over its components (PX4 style: below 0.5
+normal, above 1 rejected). ``NavHealth`` is a frozen snapshot; the navigator keeps the mutable
+counters in :class:`HealthCounters`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+UPDATE_KINDS = ("gnss", "nhc", "pseudo_odo", "wheel_odo", "zupt", "zaru")
+
+INPUT_COUNTERS = (
+    "imu_bad",  # non-finite IMU sample (skipped)
+    "imu_out_of_order",  # IMU time not after the previous sample (skipped)
+    "imu_gaps",  # gap longer than imu.max_gap_s (not integrated across)
+    "gnss_bad",  # non-finite position (skipped)
+    "gnss_fix_type_refused",  # fix type not allowed
+    "gnss_sd_too_large",  # reported (or fallback) std above gnss.max_sd_m
+    "gnss_sd_fallback",  # fix without std, configured fallback used
+    "gnss_too_late",  # older than gnss.max_latency_s when it arrived (dropped)
+    "gnss_resets",  # position/velocity reset to GNSS after a long rejection streak
+    "gnss_steps",  # GNSS glitches: the innovation stepped between fixes (fixes left out until back in the gate)
+    "speed_bad",  # non-finite or negative std speed (skipped)
+    "speed_too_late",  # older than odometer.max_age_s (dropped)
+    "speed_before_init",  # arrived before the filter was aligned (dropped)
+    "covariance_repairs",  # P had to be floored or made positive definite
+)
+
+
+@dataclass(frozen=True)
+class UpdateHealth:
+    accepted: int  # updates with at least one component used (accepted or inflated)
+    rejected_components: int  # components refused by the NIS gate
+    components: int  # components tested
+    inflated_components: int  # used with inflated variance after a run of rejections (gating.soft_after)
+    test_ratio: float  # last update's max NIS / gate (nan before the first)
+    test_ratio_max: float  # largest test ratio seen
+    last_t_s: float  # time of the last update with a component used (nan if none)
+
+
+@dataclass(frozen=True)
+class NavHealth:
+    updates: dict[str, UpdateHealth]
+    counters: dict[str, int]
+
+    def __getitem__(self, kind: str) -> UpdateHealth:
+        return self.updates[kind]
+
+
+@dataclass
+class _Stats:
+    accepted: int = 0
+    rejected_components: int = 0
+    components: int = 0
+    inflated_components: int = 0
+    test_ratio: float = float("nan")
+    test_ratio_max: float = 0.0
+    last_t_s: float = float("nan")
+
+
+@dataclass
+class HealthCounters:
+    stats: dict[str, _Stats] = field(default_factory=lambda: {k: _Stats() for k in UPDATE_KINDS})
+    counters: dict[str, int] = field(default_factory=lambda: {k: 0 for k in INPUT_COUNTERS})
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] += n
+
+    def record(
+        self, kind: str, t_s: float, max_nis: float, gate: float, n_components: int, n_accepted: int, n_inflated: int = 0
+    ) -> None:
+        s = self.stats[kind]
+        ratio = max_nis / gate
+        s.test_ratio = ratio
+        if ratio > s.test_ratio_max:
+            s.test_ratio_max = ratio
+        s.components += n_components
+        s.rejected_components += n_components - n_accepted
+        s.inflated_components += n_inflated
+        if n_accepted or n_inflated:
+            s.accepted += 1
+            s.last_t_s = t_s
+
+    def snapshot(self) -> NavHealth:
+        return NavHealth(
+            updates={
+                k: UpdateHealth(
+                    s.accepted, s.rejected_components, s.components, s.inflated_components, s.test_ratio,
+                    s.test_ratio_max, s.last_t_s,
+                )  # fmt: skip
+                for k, s in self.stats.items()
+            },
+            counters=dict(self.counters),
+        )

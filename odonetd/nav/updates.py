@@ -1,0 +1,125 @@
+"""Measurement models of the navigation filter: innovation ``y = h(x_hat) - z`` and ``H = dh/d(dx)``.
+
+Every model returns ``(y, H, r)`` with ``r`` the measurement variances, for :meth:`Ekf.update`.
+Error-state definitions are those of :mod:`odonetd.nav.ekf` (estimate minus true; attitude
+``C_bn_hat = (I - [phi x]) C_bn``; mounting ``C_bv_hat = (I - [mu x]) C_bv``, mu = (0, pitch, yaw)).
+
+Lever arms ``l_v`` are given in the vehicle frame and carried into the body frame with the current
+mounting estimate, ``l_b = C_bv_hat^T l_v``; the Jacobians include that dependence.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from odonetd.nav import ekf
+from odonetd.nav.ins import radii
+
+Array = np.ndarray
+
+
+def _skew(v) -> Array:
+    return np.array(((0.0, -v[2], v[1]), (v[2], 0.0, -v[0]), (-v[1], v[0], 0.0)))
+
+
+def gnss_position(
+    llh_hat: Array, C_bn: Array, C_bv: Array, lever_v: Array, llh_meas: Array, sd_ned: Array
+) -> tuple[Array, Array, Array]:
+    """GNSS antenna position (Shin 2001 eq. 4.8 with the lever arm).
+
+    ``y = D (llh_hat - llh_meas) + C_bn l_b`` in NED metres, the predicted antenna position minus the
+    measured one (D as in the ekf docstring, at the estimate).
+    """
+    lat, h = float(llh_hat[0]), float(llh_hat[2])
+    rm, rn = radii(lat)
+    d = llh_hat - llh_meas
+    C_vb = C_bv.T
+    l_b = C_vb @ lever_v
+    l_n = C_bn @ l_b
+    y = np.array((d[0] * (rm + h), d[1] * (rn + h) * np.cos(lat), -d[2])) + l_n
+    H = np.zeros((3, ekf.N))
+    H[0, 0] = H[1, 1] = H[2, 2] = 1.0
+    H[:, ekf.ATT] = _skew(l_n)
+    H[:, ekf.MOUNT] = -(C_bn @ C_vb @ _skew(lever_v))[:, 1:3]
+    return y, H, np.asarray(sd_ned, dtype=float) ** 2
+
+
+def wheel_velocity_v(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, lever_v: Array) -> tuple[Array, Array]:
+    """Velocity of the wheel measurement point in the vehicle frame, and its Jacobian (3x19).
+
+    ``v_v = C_bv (C_bn^T v_n + omega_nb_b x l_b)`` (paper eq. 9; Shin 2001 eq. 4.31), with
+    ``omega_nb_b`` the bias-compensated gyro rate (the earth and transport rates, below 1e-4 rad/s,
+    are left out). Rows: forward (odometer), lateral and vertical (NHC).
+
+    Jacobian blocks: ``dv: C_nv``; ``phi: -C_nv [v_n x]``; ``db_g: [l_v x] C_bv``;
+    ``mu: [v_iv x] - [l_v x][omega_v x]`` (columns y, z), with ``C_nv = C_bv C_bn^T``.
+    """
+    C_nv = C_bv @ C_bn.T
+    c = C_nv.tolist()
+    vn, ve, vd = v_n.tolist()
+    lx, ly, lz = lever_v.tolist()
+    H = np.zeros((3, ekf.N))
+    H[:, 3:6] = C_nv
+    # -C_nv [v x]: row i is v x c_i
+    H[:, 6:9] = [
+        (ve * ci[2] - vd * ci[1], vd * ci[0] - vn * ci[2], vn * ci[1] - ve * ci[0]) for ci in c
+    ]
+    vx = c[0][0] * vn + c[0][1] * ve + c[0][2] * vd
+    vy = c[1][0] * vn + c[1][1] * ve + c[1][2] * vd
+    vz = c[2][0] * vn + c[2][1] * ve + c[2][2] * vd
+    if lx == 0.0 and ly == 0.0 and lz == 0.0:
+        # [v_iv x] columns y, z
+        H[:, 17:19] = ((-vz, vy), (0.0, -vx), (vx, 0.0))
+        return np.array((vx, vy, vz)), H
+    wx, wy, wz = (C_bv @ omega_nb_b).tolist()
+    # v_v = v_iv + omega_v x l_v
+    vx2 = vx + wy * lz - wz * ly
+    vy2 = vy + wz * lx - wx * lz
+    vz2 = vz + wx * ly - wy * lx
+    L = np.array(((0.0, -lz, ly), (lz, 0.0, -lx), (-ly, lx, 0.0)))
+    H[:, 9:12] = L @ C_bv
+    W = np.array(((0.0, -wz, wy), (wz, 0.0, -wx), (-wy, wx, 0.0)))
+    M = np.array(((0.0, -vz, vy), (vz, 0.0, -vx), (-vy, vx, 0.0))) - L @ W
+    H[:, 17:19] = M[:, 1:3]
+    return np.array((vx2, vy2, vz2)), H
+
+
+def nhc(v_v: Array, H_v: Array, sigma_mps: float) -> tuple[Array, Array, Array]:
+    """Non-holonomic constraint: zero lateral and vertical velocity at the wheel point (paper eq. 10)."""
+    return v_v[1:3].copy(), H_v[1:3].copy(), np.full(2, sigma_mps * sigma_mps)
+
+
+def wheel_odometer(v_v: Array, H_v: Array, speed_mps: float, sigma_mps: float) -> tuple[Array, Array, Array]:
+    """A real wheel odometer's forward speed at the wheel point (no scale states)."""
+    return np.array((v_v[0] - speed_mps,)), H_v[0:1].copy(), np.array((sigma_mps * sigma_mps,))
+
+
+def pseudo_odometer(
+    v_v: Array, H_v: Array, scale: float, offset: float, speed_mps: float, sigma_mps: float
+) -> tuple[Array, Array, Array]:
+    """The learned pseudo-odometer: ``speed = (1 + s) v_fwd + o`` with scale s and offset o as states."""
+    v_fwd = float(v_v[0])
+    H = H_v[0:1] * (1.0 + scale)
+    H[0, ekf.ODO_SCALE] = v_fwd
+    H[0, ekf.ODO_OFFSET] = 1.0
+    return np.array(((1.0 + scale) * v_fwd + offset - speed_mps,)), H, np.array((sigma_mps * sigma_mps,))
+
+
+def zupt(v_n: Array, sigma_mps: float) -> tuple[Array, Array, Array]:
+    """Zero velocity update: the IMU's NED velocity is zero."""
+    H = np.zeros((3, ekf.N))
+    H[0, 3] = H[1, 4] = H[2, 5] = 1.0
+    return np.asarray(v_n, dtype=float).copy(), H, np.full(3, sigma_mps * sigma_mps)
+
+
+def zaru(omega_ib_b_corr: Array, C_bn: Array, omega_ie_n: Array, sigma_rad_s: float) -> tuple[Array, Array, Array]:
+    """Zero angular rate update: ``omega_nb_b = (omega_ib_b - b_g) - C_bn^T omega_ie_n`` is zero.
+
+    ``omega_ib_b_corr`` is the bias-compensated gyro rate. ``H = [.. C_nb [w_ie x] (phi) .. -I (b_g) ..]``.
+    """
+    C_nb = C_bn.T
+    y = omega_ib_b_corr - C_nb @ omega_ie_n
+    H = np.zeros((3, ekf.N))
+    H[:, ekf.ATT] = C_nb @ _skew(omega_ie_n)
+    H[0, 9] = H[1, 10] = H[2, 11] = -1.0
+    return y, H, np.full(3, sigma_rad_s * sigma_rad_s)

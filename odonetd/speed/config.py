@@ -1,0 +1,74 @@
+"""Configuration of the learned pseudo-odometer: the model contract and the speed processing."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from odonetd.params import param, section
+from odonetd.speed.cleaning import CHANNELS, FRAME, SAMPLE_RATE_HZ, UNITS
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """What the daemon expects of the model; :meth:`OdoNetModel.load` checks the card against it."""
+
+    onnx_path: Path = param(Path("models/odonet.onnx"), doc="the OdoNet network, one self-contained ONNX file")
+    card_path: Path = param(Path("models/odonet.json"), doc="its model card (checked against the fields below)")
+    sample_rate_hz: float = param(SAMPLE_RATE_HZ, lo=1.0, hi=1000.0, unit="Hz", doc="IMU rate the model was trained at")
+    window: int = param(50, lo=2, hi=1000, unit="samples", doc="window length")
+    channels: tuple[str, ...] = param(CHANNELS, doc="channel order of one input row")
+    units: tuple[str, ...] = param(UNITS, doc="unit of each channel")
+    frame: str = param(FRAME, doc="frame the channels are expressed in")
+    input_layout: Literal["NTC", "NCT"] = param("NTC", doc="input tensor layout: (batch, time, channel) or (batch, channel, time)")
+    input_name: str = param("imu_window", doc="name of the ONNX input")
+    output_name: str = param("speed_scaled", doc="name of the ONNX output")
+    speed_scale: float = param(30.0, lo=0.1, hi=1000.0, unit="m/s", doc="output * speed_scale = speed")
+    intra_op_threads: int = param(1, lo=1, hi=64, doc="onnxruntime threads (1: sequential, no thread pool)")
+
+
+@dataclass(frozen=True)
+class LabelStoreConfig:
+    """The on-box store of compensated samples with GNSS-aided labels (for fine-tuning)."""
+
+    enabled: bool = param(False, doc="record samples with labels while the fix is good")
+    directory: Path = param(Path("/var/lib/odonetd/labels"), doc="where the chunk files go")
+    budget_mb: float = param(200.0, lo=0.1, hi=100000.0, unit="MiB", doc="disk budget; the oldest chunks are deleted")
+    chunk_s: float = param(60.0, lo=1.0, hi=3600.0, unit="s", doc="seconds of samples per chunk file")
+    dtype: Literal["float16", "float32"] = param("float16", doc="storage type of the six channels")
+    max_label_sd_mps: float = param(0.1, lo=0.0, hi=10.0, unit="m/s", doc="keep a sample only if its label's std is below this")
+
+
+@dataclass(frozen=True)
+class SpeedConfig:
+    """Post-processing of the network speed and the pseudo-odometer measurement."""
+
+    model: ModelConfig = section(ModelConfig, doc="the network and its contract")
+    apply_mounting_roll: bool = param(
+        True, doc="rotate by the full estimated mounting (True) or by its pitch and heading only (the paper)"
+    )
+    postfilter: Literal["none", "fir64", "fir_short", "kalman", "kalman_imu"] = param(
+        "kalman_imu",
+        doc="speed filter: fir64 = the paper's 64th-order FIR at 0.1 Hz (0.64 s delay); fir_short = 24th-order "
+        "(0.24 s delay); kalman = random-walk-acceleration Kalman filter on the speed; kalman_imu = Kalman "
+        "filter driven by the forward specific force (no delay)",
+    )
+    fir_short_order: int = param(24, lo=2, hi=256, doc="order of the fir_short filter")
+    kalman_meas_sd_mps: float = param(0.5, lo=0.01, hi=10.0, unit="m/s", doc="kalman*: std of one raw network speed")
+    kalman_accel_psd: float = param(
+        0.5, lo=1e-6, hi=100.0, unit="m^2/s^3", doc="kalman: random-walk acceleration power spectral density"
+    )
+    kalman_imu_accel_sd: float = param(
+        0.3, lo=1e-4, hi=10.0, unit="m/s^2", doc="kalman_imu: white noise on the forward specific force"
+    )
+    kalman_imu_bias_psd: float = param(
+        0.01, lo=1e-8, hi=10.0, unit="m^2/s^5", doc="kalman_imu: random walk of (road slope * g + accel bias)"
+    )
+    zero_velocity_mps: float = param(0.1, lo=0.0, hi=5.0, unit="m/s", doc="speed below this means standstill")
+    zero_velocity_source: Literal["raw", "filtered"] = param("filtered", doc="which speed the zero-velocity test uses")
+    pseudo_odo_sd_mps: float = param(0.3, lo=0.01, hi=10.0, unit="m/s", doc="std of the pseudo-odometer measurement")
+    max_gap_s: float = param(
+        0.1, lo=0.0, hi=10.0, unit="s", doc="a gap between samples longer than this restarts the window and the filter"
+    )
+    label_store: LabelStoreConfig = section(LabelStoreConfig, doc="on-box recording of labelled samples for fine-tuning")

@@ -1,0 +1,49 @@
+"""Training is reproducible from its seed.
+
+The fast test trains a small configuration twice on one real drive and requires identical
+weights and metrics. Re-training the committed model (about 2-5 min on 2 shared cores) and
+comparing with its card within ``validation.repro_tolerance_mps`` runs when ODONET_SLOW=1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from odonet import pipeline
+from odonet.net import ArchSpec
+from odonet.train import Segment, TrainConfig, train
+
+
+def test_same_seed_same_model(car2_clean):
+    cfg = dataclasses.replace(TrainConfig(), epochs=2, arch=ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8)))
+    seg = [Segment(car2_clean, car2_clean.window_ends(stride=3))]
+    a = train(seg, None, cfg, log=lambda *x: None)
+    b = train(seg, None, cfg, log=lambda *x: None)
+    assert a.history == b.history
+    for (ka, va), (kb, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items()):
+        assert ka == kb and torch.equal(va, vb), ka
+    c = train(seg, None, dataclasses.replace(cfg, seed=1), log=lambda *x: None)
+    assert c.history != a.history  # the seed matters (the test can fail)
+
+
+@pytest.mark.skipif(os.environ.get("ODONET_SLOW") != "1", reason="re-training the committed model takes minutes: set ODONET_SLOW=1")
+def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_dir):
+    card = json.loads(committed_model[1].read_text())
+    tol = card["validation"]["repro_tolerance_mps"]
+    names = [d["name"] for d in card["training"]["drives"]]
+    cds = pipeline.clean_all(drives_dir, names, log=lambda *a: None)
+    for d in card["training"]["drives"]:
+        assert cds[d["name"]].file_sha256 == d["files_sha256"], f"{d['name']}: the drive files changed since training"
+        got = cds[d["name"]].compensation.describe()
+        assert got == d["compensation"], f"{d['name']}: the mounting/bias estimate changed since training: {got} != {d['compensation']}"
+    cfg = pipeline.DEFAULT_TRAIN
+    assert cfg.to_dict() == card["training"]["config"], "the training recipe changed since the committed model"
+    res = train(pipeline.segments(cds, names), None, cfg, log=lambda *a: None)
+    assert abs(res.best_val_rmse - card["validation"]["rmse_mps"]) <= tol
+    assert np.isfinite(res.best_val_rmse)

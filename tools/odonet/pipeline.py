@@ -1,0 +1,165 @@
+"""Glue shared by the OdoNet tools: cleaning drives, training on them, scoring, writing a model."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from odonetd.data.drive import find_drives, load_drive
+from odonetd.speed import metrics
+from odonetd.speed.config import SpeedConfig
+from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
+from odonetd.speed.postfilter import ZeroVelocityDetector, filter_series, make_postfilter
+
+from . import export
+from .train import Segment, TrainConfig, TrainResult, _Pool, predict_pool, save_loss_curve, train
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_DRIVES = REPO.parent / "shared" / "data" / "drives"
+
+# The committed model's training recipe (tools/odonet_train.py defaults to it).
+DEFAULT_TRAIN = TrainConfig()
+FILTERS = ("none", "fir64", "fir_short", "kalman", "kalman_imu")
+
+
+def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_source: str = "auto", log=print) -> dict[str, CleanedDrive]:
+    out = {}
+    for p in find_drives(root):
+        if names is not None and p.name not in names:
+            continue
+        out[p.name] = clean_drive(load_drive(p), bias_source=bias_source)
+        log(f"cleaned {p.name}: {len(out[p.name])} samples at 50 Hz, {out[p.name].compensation.describe()}")
+    if not out:
+        raise SystemExit(f"no drive folders under {root}")
+    return out
+
+
+def segments(cds: dict[str, CleanedDrive], names, t_range: dict[str, tuple[float, float]] | None = None) -> list[Segment]:
+    return [Segment(cds[n], cds[n].window_ends(t_range=(t_range or {}).get(n))) for n in names]
+
+
+@dataclasses.dataclass
+class Scored:
+    name: str
+    t_s: np.ndarray
+    raw: np.ndarray
+    filtered: dict[str, np.ndarray]
+    zero: dict[str, np.ndarray]
+    truth: np.ndarray  # speed_ref.csv at the output times
+    truth_clean: np.ndarray  # the cleaned reference (training label)
+    f_forward: np.ndarray | None = None  # forward specific force at the output times (kalman_imu input)
+
+    def save(self, path: Path) -> None:
+        np.savez(path, t_s=self.t_s, raw=self.raw, truth=self.truth, truth_clean=self.truth_clean,
+                 f_forward=self.f_forward if self.f_forward is not None else np.zeros(0))
+
+
+def predict_drive(predict, cd: CleanedDrive, t_range: tuple[float, float] | None = None, speed_cfg: SpeedConfig = SpeedConfig()) -> Scored:
+    """Raw, filtered (every filter) speeds and zero-velocity flags of one drive.
+
+    ``predict`` maps (M, 50, 6) windows to speeds (an onnxruntime model's ``predict_batch`` or a
+    torch model). Filters run causally from the first window of the scored span.
+    """
+    ends = cd.window_ends(t_range=t_range)
+    raw = predict(windows_at(cd.x, ends))
+    fx = cd.x[ends, 3].astype(float)
+    filt, zero = {}, {}
+    zv = ZeroVelocityDetector(speed_cfg.zero_velocity_mps)
+    for k in FILTERS:
+        filt[k] = filter_series(make_postfilter(dataclasses.replace(speed_cfg, postfilter=k)), raw, fx)
+        zero[k] = np.array([zv(v) for v in filt[k]])
+    return Scored(cd.name, cd.t_s[ends], raw, filt, zero, cd.speed_ref_raw[ends], cd.speed_label[ends], fx)
+
+
+def torch_predictor(model):
+    import torch
+
+    def f(w: np.ndarray) -> np.ndarray:
+        model.eval()
+        with torch.no_grad():
+            out = []
+            for i in range(0, len(w), 8192):
+                out.append(model(torch.from_numpy(w[i : i + 8192])).reshape(-1).numpy())
+        return np.maximum(np.concatenate(out), 0.0) * 30.0
+
+    return f
+
+
+def report(s: Scored, filt: str, zv_from: str, truth: str = "ref") -> dict:
+    t = s.truth if truth == "ref" else s.truth_clean
+    zflag = s.zero[zv_from]
+    return metrics.speed_report(s.raw, s.filtered[filt], zflag, t)
+
+
+def pool_scored(items: list[Scored], name: str = "overall") -> Scored:
+    cat = np.concatenate
+    return Scored(
+        name,
+        cat([s.t_s for s in items]),
+        cat([s.raw for s in items]),
+        {k: cat([s.filtered[k] for s in items]) for k in FILTERS},
+        {k: cat([s.zero[k] for s in items]) for k in FILTERS},
+        cat([s.truth for s in items]),
+        cat([s.truth_clean for s in items]),
+        cat([s.f_forward for s in items]) if all(s.f_forward is not None for s in items) else None,
+    )
+
+
+def write_model(result: TrainResult, cds: dict[str, CleanedDrive], out_dir: Path, command: str, extra: dict | None = None, stem: str = "odonet") -> dict:
+    """Export ``result.model`` as ``stem.onnx`` + ``stem.pt`` + ``stem.json`` (+ loss curve) in ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    onnx_path, pt_path, card_path = out_dir / f"{stem}.onnx", out_dir / f"{stem}.pt", out_dir / f"{stem}.json"
+    export.export_onnx(result.model, onnx_path)
+    export.save_state(result.model, pt_path)
+    some = np.concatenate([windows_at(cd.x, cd.window_ends(stride=97)) for cd in cds.values()])
+    diff = export.check_against_torch(result.model, onnx_path, some)
+    if diff > 1e-4:
+        raise SystemExit(f"{onnx_path}: onnxruntime and torch differ by {diff:.2e} (> 1e-4)")
+    curve = out_dir / f"{stem}_loss.png"
+    save_loss_curve(result.history, curve)
+    card = export.base_card(result.model, onnx_path, pt_path)
+    card["cost_per_window"] = export.measure_cost(onnx_path)
+    card["torch_onnx_max_abs_diff"] = diff
+    card["training"] = {
+        "command": command,
+        "seed": result.config.seed,
+        "config": result.config.to_dict(),
+        "drives": [
+            {"name": n, "files_sha256": cd.file_sha256, "samples_50hz": len(cd), "compensation": cd.compensation.describe()}
+            for n, cd in cds.items()
+        ],
+        "windows_train": result.n_train,
+        "windows_val": result.n_val,
+        "epochs_run": len(result.history),
+        "best_epoch": result.best_epoch,
+        "seconds": round(result.seconds, 1),
+        "loss_curve": curve.name,
+        "label": "odonetd.speed.dataset.label_speed: 3D GNSS speed robust to position jumps (receiver velocity "
+        "where published, else a line fit to the positions after dropping fixes implying > 8 m/s^2), Hampel "
+        "3 sigma over +-1 s, accelerations > 4 m/s^2 rejected; interpolated to the window end; none within 0.6 s "
+        "of no valid velocity",
+    }
+    card["validation"] = {
+        "split": f"time blocks of {result.config.val_block_s:g} s, every {result.config.val_every}th block of each drive "
+        "(windows overlapping them dropped from training)",
+        "rmse_mps": round(result.best_val_rmse, 4),
+        "repro_tolerance_mps": 0.02,
+    }
+    card["tuned_on"] = None
+    if extra:
+        card.update(extra)
+    export.write_card(card, card_path)
+    return card
+
+
+def dump(obj, path: Path | None) -> None:
+    text = json.dumps(obj, indent=2)
+    if path is None:
+        sys.stdout.write(text + "\n")
+    else:
+        Path(path).write_text(text + "\n")

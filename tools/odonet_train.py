@@ -1,0 +1,56 @@
+#!/usr/bin/env python3
+"""Train OdoNet on the recorded drives and write models/odonet.onnx, odonet.pt, odonet.json, odonet_loss.png.
+
+    .venv/bin/python tools/odonet_train.py                      # the committed model: all drives, seed 0
+    .venv/bin/python tools/odonet_train.py --exclude wid_trial02 --out /tmp/m
+
+The card records the drives (with the sha256 of their files), the compensation used for each,
+the training configuration, the validation RMSE, the ONNX sha256, parameter count and the
+measured per-window cost. Training again with the same seed and the same files reproduces the
+validation RMSE within the card's ``validation.repro_tolerance_mps`` (tests/speed/test_training_repro.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shlex
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from odonet import pipeline  # noqa: E402
+from odonet.train import TrainConfig, train  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--drives", type=Path, default=pipeline.DEFAULT_DRIVES, help="folder of drive folders")
+    ap.add_argument("--out", type=Path, default=pipeline.REPO / "models", help="output folder")
+    ap.add_argument("--only", nargs="*", default=None, help="train on these drives only")
+    ap.add_argument("--exclude", nargs="*", default=[], help="leave these drives out")
+    ap.add_argument("--seed", type=int, default=pipeline.DEFAULT_TRAIN.seed)
+    ap.add_argument("--epochs", type=int, default=pipeline.DEFAULT_TRAIN.epochs)
+    ap.add_argument("--threads", type=int, default=pipeline.DEFAULT_TRAIN.threads)
+    ap.add_argument("--bias-source", default="auto", choices=("auto", "stationary", "navigator"))
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+    cds = pipeline.clean_all(args.drives, args.only, bias_source=args.bias_source, log=log)
+    for n in args.exclude:
+        cds.pop(n, None)
+    cfg: TrainConfig = dataclasses.replace(pipeline.DEFAULT_TRAIN, seed=args.seed, epochs=args.epochs, threads=args.threads)
+    result = train(pipeline.segments(cds, list(cds)), None, cfg, log=log)
+    command = "python tools/odonet_train.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    card = pipeline.write_model(result, cds, args.out, command.strip())
+    print(
+        f"wrote {args.out / 'odonet.onnx'} ({card['param_count']} parameters, {card['cost_per_window']['median_us']} us/window "
+        f"median, torch-onnx max diff {card['torch_onnx_max_abs_diff']:.1e}); validation RMSE {card['validation']['rmse_mps']:.3f} m/s "
+        f"at epoch {result.best_epoch}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
