@@ -12,7 +12,11 @@ not work on the CI machine), with an initramfs whose /init (tools/vcan/init.sh) 
 vcan and 9p modules with insmod, mounts the host's ``/`` read-only and the repository
 read-write over 9p (the repository at its own host path, so its ``.venv`` works unchanged),
 creates vcan0, chroots into the host root and runs CMD in the repository with the repository's
-``.venv/bin`` first on PATH.  The guest writes CMD's output and exit code into a per-run
+``.venv/bin`` first on PATH. It boots the kernel uncompressed (PVH entry point, the ELF cached
+next to vmlinuz): the kernel's own XZ decompressor under emulation costs 6-15 s per boot. The
+rest of the host is read-only in the guest, except each ``--share DIR`` (read-write over 9p, at
+its own path): that is where a guest command leaves files for the host (on a CAN host, without
+QEMU, ``--share`` changes nothing). The guest writes CMD's output and exit code into a per-run
 results folder shared over 9p; QEMU exits 0 whatever happened, so the host reads that exit code
 and exits with it, or with 125 (124 on timeout) and a clear message when the guest never wrote
 one (kernel panic, setup failure, timeout).
@@ -49,6 +53,7 @@ import sys
 import tarfile
 import tempfile
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -379,6 +384,81 @@ def _locked(cache: Path):
         yield
 
 
+# --------------------------------------------------------------------------------------------
+# PVH boot: the kernel's XZ decompressor runs emulated (TCG) before the kernel even starts its
+# clock and costs 6-15 s per boot on the CI machine; QEMU can load the uncompressed vmlinux ELF
+# directly when it carries a PVH entry point (Xen ELF note 18, XEN_ELFNOTE_PHYS32_ENTRY), as
+# Debian's kernels do. Measured here: 4.5-8 s instead of 13.7-19 s to run `true`.
+
+PVH_NOTE_TYPE = 18
+
+
+def elf_has_pvh_note(blob: bytes) -> bool:
+    """True if this ELF64 LE file has a PT_NOTE with a "Xen" note of type 18."""
+    if blob[:4] != b"\x7fELF" or blob[4] != 2 or blob[5] != 1:
+        return False
+    e_phoff = struct.unpack_from("<Q", blob, 0x20)[0]
+    e_phentsize, e_phnum = struct.unpack_from("<HH", blob, 0x36)
+    for i in range(e_phnum):
+        p_type, _flags, p_offset, _va, _pa, p_filesz = struct.unpack_from("<IIQQQQ", blob, e_phoff + i * e_phentsize)
+        if p_type != 4:  # PT_NOTE
+            continue
+        off, end = p_offset, p_offset + p_filesz
+        while off + 12 <= end:
+            namesz, descsz, ntype = struct.unpack_from("<III", blob, off)
+            name = blob[off + 12:off + 12 + namesz].rstrip(b"\0")
+            if name == b"Xen" and ntype == PVH_NOTE_TYPE:
+                return True
+            off += 12 + (namesz + 3) // 4 * 4 + (descsz + 3) // 4 * 4
+    return False
+
+
+def extract_vmlinux(bzimage: bytes) -> bytes | None:
+    """The uncompressed kernel ELF inside a bzImage (XZ or gzip payload), or None."""
+    i = bzimage.find(b"\xfd7zXZ\x00")
+    if i >= 0:
+        try:
+            out = lzma.LZMADecompressor(format=lzma.FORMAT_XZ).decompress(bzimage[i:])
+            if out[:4] == b"\x7fELF":
+                return out
+        except lzma.LZMAError:
+            pass
+    i = bzimage.find(b"\x1f\x8b\x08\x00")
+    while i >= 0:
+        try:
+            out = zlib.decompressobj(16 + zlib.MAX_WBITS).decompress(bzimage[i:])
+            if out[:4] == b"\x7fELF":
+                return out
+        except zlib.error:
+            pass
+        i = bzimage.find(b"\x1f\x8b\x08\x00", i + 1)
+    return None
+
+
+def pvh_kernel(files: GuestFiles) -> tuple[Path | None, str]:
+    """The cached PVH-bootable vmlinux next to vmlinuz (made once), or None and why not."""
+    g = files.vmlinuz.parent
+    elf, none = g / "vmlinux.pvh", g / "vmlinux.none"
+    if elf.is_file():
+        return elf, "cached"
+    if none.is_file():
+        return None, none.read_text().strip()
+    t0 = time.monotonic()
+    blob = extract_vmlinux(files.vmlinuz.read_bytes())
+    if blob is None:
+        why = "no XZ/gzip-compressed ELF found in vmlinuz"
+    elif not elf_has_pvh_note(blob):
+        why = "the kernel has no PVH entry note"
+    else:
+        tmp = elf.with_suffix(".tmp")
+        tmp.write_bytes(blob)
+        os.replace(tmp, elf)
+        log(f"uncompressed vmlinuz for PVH boot: {len(blob) / 1e6:.0f} MB in {time.monotonic() - t0:.1f} s")
+        return elf, "made"
+    none.write_text(why + "\n")
+    return None, why
+
+
 def prepare(refresh: bool = False) -> tuple[str, GuestFiles]:
     """Install QEMU and fetch kernel + busybox into the cache if needed."""
     cache = cache_dir()
@@ -503,13 +583,21 @@ def _tail(path: Path, lines: int) -> str:
 
 
 def run_in_qemu(cmd: list[str], timeout_s: float, memory_mib: int, smp: int,
-                keep: bool, refresh: bool) -> int:
+                keep: bool, refresh: bool, shares: tuple[Path, ...] = (), pvh: bool = True) -> int:
     t_all = time.monotonic()
     try:
         qemu, files = prepare(refresh)
     except PrepareError as exc:
         log(f"ERROR: {exc}")
         return EXIT_CANNOT_PREPARE
+    kernel = files.vmlinuz
+    if pvh:
+        with _locked(cache_dir()):
+            elf, why = pvh_kernel(files)
+        if elf is not None:
+            kernel = elf
+        else:
+            log(f"booting the compressed vmlinuz (slower): {why}")
     t_prep = time.monotonic() - t_all
     if not (REPO / ".venv" / "bin" / "python").exists():
         log(f"warning: no {REPO / '.venv/bin/python'}; the guest PATH falls back to the host's python")
@@ -525,20 +613,24 @@ def run_in_qemu(cmd: list[str], timeout_s: float, memory_mib: int, smp: int,
             "# written by tools/vcan_guest.py; run by /bin/sh in the host root (chroot)\n"
             f"{env_lines}cd {shlex.quote(str(REPO))} || exit 126\n"
             f"exec {shlex.join(cmd)}\n")
+        share_lines = "".join(f"SHARE_{i}={shlex.quote(str(p))}\n" for i, p in enumerate(shares))
         (results / "guest.conf").write_text(
-            f"REPO={shlex.quote(str(REPO))}\nHOST_CACHE=loose\nREPO_CACHE=none\n")
+            f"REPO={shlex.quote(str(REPO))}\nHOST_CACHE=loose\nREPO_CACHE=none\n"
+            f"NSHARES={len(shares)}\n{share_lines}")
         console = work / "console.log"
         qemu_err = work / "qemu.stderr"
         argv = [
             qemu, "-machine", "q35,accel=tcg", "-cpu", "max", "-m", str(memory_mib),
             "-smp", str(smp), "-nographic", "-nodefaults", "-no-reboot", "-monitor", "none",
             "-serial", f"file:{console}",
-            "-kernel", str(files.vmlinuz), "-initrd", str(initrd),
+            "-kernel", str(kernel), "-initrd", str(initrd),
             "-append", "console=ttyS0 panic=-1 quiet loglevel=4 rdinit=/init",
             *_virtfs(results, "results", False), *_virtfs(Path("/"), "hostroot", True),
             *_virtfs(REPO, "repo", False),
+            *[a for i, p in enumerate(shares) for a in _virtfs(p, f"share{i}", False)],
         ]
-        log(f"booting {files.kernel_release} under QEMU TCG ({smp} vCPU, {memory_mib} MiB); "
+        log(f"booting {files.kernel_release} ({'PVH vmlinux' if kernel != files.vmlinuz else 'vmlinuz'}) "
+            f"under QEMU TCG ({smp} vCPU, {memory_mib} MiB); "
             f"command: {shlex.join(cmd)}")
         t_boot = time.monotonic()
         out_path = results / "output"
@@ -627,7 +719,12 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("--force-qemu", action="store_true",
                     help="use QEMU even when this kernel has CAN")
     rp.add_argument("--keep", action="store_true", help="keep the run folder (console log etc.)")
+    rp.add_argument("--share", action="append", default=[], type=Path, metavar="DIR",
+                    help="host folder the guest command may write, at the same path (repeatable; "
+                         "the rest of the host is read-only in the guest)")
     rp.add_argument("--refresh", action="store_true", help="fetch the kernel and busybox again")
+    rp.add_argument("--no-pvh", action="store_true",
+                    help="boot the compressed vmlinuz instead of the uncompressed PVH vmlinux")
     rp.add_argument("cmd", nargs=argparse.REMAINDER, help="-- CMD ARGS...")
     args = ap.parse_args(argv)
 
@@ -651,7 +748,14 @@ def main(argv: list[str] | None = None) -> int:
         if ok:
             return run_on_host(cmd, message)
         log(f"no SocketCAN on this host ({message}): using a QEMU guest")
-    return run_in_qemu(cmd, args.timeout, args.memory, args.smp, args.keep, args.refresh)
+    shares = tuple(p.resolve() for p in args.share)
+    for p in shares:
+        if not p.is_dir():
+            ap.error(f"--share {p}: not a folder")
+        if REPO.is_relative_to(p) or p.is_relative_to(REPO):
+            ap.error(f"--share {p}: must be a folder outside the repository (which is shared already)")
+    return run_in_qemu(cmd, args.timeout, args.memory, args.smp, args.keep, args.refresh, shares,
+                       pvh=not args.no_pvh)
 
 
 if __name__ == "__main__":

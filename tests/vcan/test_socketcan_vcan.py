@@ -20,7 +20,6 @@ import json
 import os
 import selectors
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
@@ -31,8 +30,6 @@ from pathlib import Path
 import can
 import pytest
 
-CHANNEL = os.environ.get("ODONETD_VCAN_CHANNEL", "vcan0")
-REQUIRED = os.environ.get("ODONETD_VCAN_REQUIRE") == "1"
 SELFTEST_FAIL = os.environ.get("ODONETD_VCAN_SELFTEST_FAIL") == "1"
 CAPTURE = Path(__file__).with_name("can_capture.py")
 RATE_HZ = 50.0
@@ -41,34 +38,6 @@ ARPHRD_CAN = 280
 IFF_UP = 0x1
 # python-can's import is slow under emulation (~10 s); the reader's READY may take a while.
 READY_TIMEOUT_S = 180.0
-
-
-def _unavailable_reason() -> str | None:
-    how = ("run them through `python tools/vcan_guest.py run -- .venv/bin/python -m pytest -q "
-           "tests/vcan` (QEMU guest with a real vcan0)")
-    if not hasattr(socket, "AF_CAN"):
-        return f"this Python has no socket.AF_CAN; {how}"
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except OSError as exc:
-        return f"this kernel has no SocketCAN (socket(AF_CAN) failed: {exc}); {how}"
-    sysfs = Path("/sys/class/net") / CHANNEL
-    if not sysfs.exists():
-        return (f"SocketCAN works but {CHANNEL} does not exist (ip link add dev {CHANNEL} type "
-                f"vcan && ip link set {CHANNEL} up); or {how}")
-    if not int((sysfs / "flags").read_text(), 16) & IFF_UP:
-        return f"{CHANNEL} exists but is down (ip link set {CHANNEL} up)"
-    return None
-
-
-@pytest.fixture(scope="module")
-def vcan() -> str:
-    reason = _unavailable_reason()
-    if reason is not None:
-        if REQUIRED:
-            pytest.fail(f"ODONETD_VCAN_REQUIRE=1 but no usable {CHANNEL}: {reason}")
-        pytest.skip(reason)
-    return CHANNEL
 
 
 @dataclass(frozen=True)

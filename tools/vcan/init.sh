@@ -3,8 +3,9 @@
 #
 # 1. load CAN, vcan and 9p modules (order in /modules.order, computed by the host from the
 #    modules' own "depends=" fields: the kernel package has no usable modules.dep);
-# 2. mount the three 9p shares: "results" (read-write, per run), "hostroot" (host /, read-only),
-#    "repo" (the repository, read-write, at its own host path);
+# 2. mount the 9p shares: "results" (read-write, per run), "hostroot" (host /, read-only),
+#    "repo" (the repository, read-write, at its own host path) and "share0".. (each --share DIR
+#    of the host, read-write, at its own host path);
 # 3. create vcan0 and bring it up;
 # 4. chroot into the host root and run /results/cmd.sh (written by the host) with its output in
 #    /results/output, then write its exit code to /results/rc and power off.
@@ -51,6 +52,13 @@ mkdir -p /host/run/vcan-tmp /host/run/vcan-home
 chmod 1777 /host/run/vcan-tmp
 mkdir -p "/host$REPO" 2>/dev/null
 mount -t 9p -o "$P9,cache=$REPO_CACHE" repo "/host$REPO" || fail "mount 9p share 'repo' at $REPO"
+i=0
+while [ "$i" -lt "${NSHARES:-0}" ]; do   # --share DIR: read-write, at its own host path
+    eval "dir=\$SHARE_$i"
+    [ -d "/host$dir" ] || fail "share $i: $dir is not a folder in the host root"
+    mount -t 9p -o "$P9,cache=none" "share$i" "/host$dir" || fail "mount 9p share 'share$i' at $dir"
+    i=$((i + 1))
+done
 
 ip link set lo up
 if ip link add dev vcan0 type vcan 2>/dev/null; then
