@@ -12,7 +12,6 @@ split by what the sample carried (GNSS epoch or not).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
