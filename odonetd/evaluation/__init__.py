@@ -1,0 +1,14 @@
+"""Evaluation of the product on recorded drives (issue 6): the paper's experiments as commands.
+
+- :mod:`odonetd.evaluation.schedule`: the mimic GNSS outages (offset + k * period, duration).
+- :mod:`odonetd.evaluation.metrics`: horizontal error at the GNSS antenna, per-outage maxima, the
+  RMS over outages, the share of the distance travelled, and the issue's JSON blocks.
+- :mod:`odonetd.evaluation.runner`: replays a drive through the daemon's own processing core
+  (drive -> recording bytes -> :class:`odonetd.core.ProcessingCore`) in one aiding mode and
+  returns what the core estimated, sample by sample.
+- :mod:`odonetd.evaluation.experiments`: the speed and outage experiments (the issue's JSON).
+- :mod:`odonetd.evaluation.tables` / :mod:`odonetd.evaluation.plots`: readable tables and PNG
+  figures (matplotlib is imported by ``plots`` only).
+
+``tools/evaluate.py`` is the command line (``speed`` and ``outages``).
+"""

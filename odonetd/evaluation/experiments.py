@@ -1,0 +1,238 @@
+"""The two experiments of issue 6 on a list of drives, returning the issue's JSON documents.
+
+- :func:`speed_experiment`: the network's raw and filtered speed and the speed on the bus against
+  the reference speed, with all GNSS used (paper Tables I-III, Fig. 8 and 11).
+- :func:`outage_experiment`: mimic GNSS outages, three aiding modes, the maximum horizontal error
+  at the antenna per outage and its RMS over outages (paper Table VI, Fig. 12).
+
+Both run the drives through :func:`odonetd.evaluation.runner.run_drive` (the daemon's processing
+core) and also return the traces, for the figures.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from odonetd.data.drive import Drive
+from odonetd.evaluation import metrics
+from odonetd.evaluation.runner import MODES, RunTrace, run_drive
+from odonetd.evaluation.schedule import Outage, drive_first_fix_s, drive_outages, gnss_keep_mask, sequence_outages
+from odonetd.speed import metrics as speed_metrics
+
+Array = np.ndarray
+ProgressFn = Callable[[str], None]
+RunFn = Callable[..., RunTrace]
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+# ------------------------------------------------------------------------------------- speed
+
+
+@dataclass(frozen=True)
+class SpeedSeries:
+    """The speeds of one drive paired with the reference (for the tables and the figures)."""
+
+    name: str
+    t_net_s: Array
+    raw: Array
+    filtered: Array
+    zero: Array
+    truth_raw: Array  # reference at the network's output times
+    truth_filtered: Array  # reference at the times the filtered speed refers to (output time - delay)
+    t_bus_s: Array
+    bus: Array
+    truth_bus: Array
+
+
+def speed_series(drive: Drive, trace: RunTrace) -> SpeedSeries:
+    ref = drive.speed_ref
+    t = trace.t_net_s
+    return SpeedSeries(
+        name=drive.name,
+        t_net_s=t,
+        raw=trace.speed_raw_mps,
+        filtered=trace.speed_filtered_mps,
+        zero=trace.zero_velocity,
+        truth_raw=ref.at(t),
+        truth_filtered=ref.at(t - trace.filter_delay_s),
+        t_bus_s=trace.t_bus_s,
+        bus=trace.bus_speed_mps,
+        truth_bus=ref.at(trace.t_bus_s),
+    )
+
+
+def speed_block(s: SpeedSeries | Sequence[SpeedSeries], zero_threshold_mps: float = 0.1) -> dict[str, Any]:
+    """``{"samples", "raw", "filtered", "bus", "bins", "zero_velocity", ...}`` of one drive or a pool.
+
+    ``raw``: network output against the reference at its output time; ``filtered``: the post-filtered
+    speed against the reference at the instant it refers to (its output time less the filter delay);
+    ``zero_velocity``: the network's standstill flag against reference speed < 0.1 m/s (same instants
+    as ``filtered``); ``bins`` of the filtered speed by reference speed (``bins_raw``: of the raw);
+    ``bus``: the CAN speed against the reference at the frame times.
+    """
+    parts = [s] if isinstance(s, SpeedSeries) else list(s)
+    cat = lambda name: np.concatenate([np.asarray(getattr(p, name), dtype=float) for p in parts]) if parts else np.zeros(0)  # noqa: E731
+    raw, truth_raw = cat("raw"), cat("truth_raw")
+    filt, truth_f = cat("filtered"), cat("truth_filtered")
+    zero = np.concatenate([np.asarray(p.zero, dtype=bool) for p in parts]) if parts else np.zeros(0, dtype=bool)
+    bus, truth_bus = cat("bus"), cat("truth_bus")
+    return {
+        "samples": int(np.sum(np.isfinite(raw) & np.isfinite(truth_raw))),
+        "raw": speed_metrics.error_stats(raw, truth_raw),
+        "filtered": speed_metrics.error_stats(filt, truth_f),
+        "bus": speed_metrics.error_stats(bus, truth_bus),
+        "bus_samples": int(np.sum(np.isfinite(bus) & np.isfinite(truth_bus))),
+        "bins": speed_metrics.speed_bins(filt, truth_f),
+        "bins_raw": speed_metrics.speed_bins(raw, truth_raw),
+        "zero_velocity": speed_metrics.zero_velocity_confusion(zero, truth_f, zero_threshold_mps),
+    }
+
+
+@dataclass
+class SpeedResult:
+    doc: dict[str, Any]
+    series: list[SpeedSeries] = field(default_factory=list)
+
+
+def speed_experiment(
+    drives: Sequence[Drive],
+    model_path: Path | None = None,
+    progress: ProgressFn = _quiet,
+    run: RunFn = run_drive,
+    overrides: dict | None = None,
+) -> SpeedResult:
+    """The speed evaluation of issue 6 (all GNSS used, the daemon as shipped: ``pseudo_odo``)."""
+    out: list[dict[str, Any]] = []
+    series: list[SpeedSeries] = []
+    t_all = time.perf_counter()
+    for i, drive in enumerate(drives, start=1):
+        t0 = time.perf_counter()
+        progress(f"[{i}/{len(drives)}] {drive.name}: replaying {drive.imu.t_s[-1] - drive.imu.t_s[0]:.0f} s through the core")
+        trace = run(drive, "pseudo_odo", keep_fix=None, model_path=model_path, overrides=overrides)
+        s = speed_series(drive, trace)
+        series.append(s)
+        out.append({"name": drive.name, **speed_block(s), "filter_delay_s": trace.filter_delay_s,
+                    "core_s": trace.wall_s, "installation": trace.installation})  # fmt: skip
+        progress(f"[{i}/{len(drives)}] {drive.name}: done in {time.perf_counter() - t0:.1f} s")
+    doc = {"drives": out, "overall": speed_block(series), "runtime_s": time.perf_counter() - t_all}
+    return SpeedResult(doc, series)
+
+
+# ----------------------------------------------------------------------------------- outages
+
+
+@dataclass(frozen=True)
+class OutageRun:
+    """One mode on one sequence of one drive: the trace and the errors at the drive's fixes."""
+
+    drive: str
+    sequence: int
+    mode: str
+    outages: tuple[Outage, ...]
+    t_fix_s: Array  # all the drive's fix times
+    h_err_m: Array  # horizontal error at the antenna at each fix
+    ned_est: Array  # (N, 3) estimated antenna track (local NED of the drive's first fix)
+    t_est_s: Array
+    trace: RunTrace
+
+
+@dataclass
+class OutageResult:
+    doc: dict[str, Any]
+    runs: list[OutageRun] = field(default_factory=list)
+    truth_ned: dict[str, tuple[Array, Array]] = field(default_factory=dict)  # drive -> (t_fix, ned)
+
+
+def truth_track(drive: Drive) -> tuple[Array, Array, Array]:
+    """(t, local NED, origin llh) of the drive's own GNSS positions (the antenna's truth)."""
+    g = drive.gnss
+    llh = g.llh_rad
+    ok = np.all(np.isfinite(llh), axis=1)
+    origin = llh[np.flatnonzero(ok)[0]]
+    return g.t_s[ok], metrics.local_ned(llh[ok], origin), origin
+
+
+def antenna_track(trace: RunTrace, origin: Array) -> tuple[Array, Array]:
+    """(t, local NED) of the estimated antenna positions of a trace (rows before the first solution dropped)."""
+    ok = np.all(np.isfinite(trace.llh), axis=1)
+    t = trace.t_s[ok]
+    if t.size == 0:
+        return t, np.zeros((0, 3))
+    ned = metrics.local_ned(trace.llh[ok], origin)
+    return t, metrics.antenna_ned(ned, trace.C_bn[ok], trace.C_bv[ok], trace.lever_gnss_v)
+
+
+def outage_experiment(
+    drives: Sequence[Drive],
+    outage_s: float,
+    period_s: float,
+    offsets_s: Sequence[float],
+    model_path: Path | None = None,
+    modes: Sequence[str] = MODES,
+    progress: ProgressFn = _quiet,
+    run: RunFn = run_drive,
+    overrides: dict | None = None,
+) -> OutageResult:
+    """The outage evaluation of issue 6 (see :mod:`odonetd.evaluation.metrics` for the metric)."""
+    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
+    runs: list[OutageRun] = []
+    truth: dict[str, tuple[Array, Array]] = {}
+    skipped: list[dict[str, Any]] = []
+    plan = []
+    for drive in drives:
+        outs = drive_outages(drive, outage_s, period_s, offsets_s)
+        seqs = sorted({o.sequence for o in outs})
+        if not seqs:
+            t0, t1 = drive.t_span_s
+            skipped.append({"drive": drive.name, "length_s": t1 - t0, "reason": "no outage ends before the drive does"})
+        for seq in seqs:
+            plan.append((drive, seq, tuple(sequence_outages(outs, seq))))
+    n_runs = len(plan) * len(modes)
+    drive_info: dict[str, dict[str, Any]] = {}
+    k = 0
+    t_all = time.perf_counter()
+    for drive, seq, outs in plan:
+        t_fix, ned_truth, origin = truth_track(drive)
+        first_fix = drive_first_fix_s(drive)
+        truth[drive.name] = (t_fix, ned_truth)
+        keep = gnss_keep_mask(drive.gnss.t_s, outs)
+        for mode in modes:
+            k += 1
+            t0 = time.perf_counter()
+            trace = run(drive, mode, keep_fix=keep, model_path=model_path, overrides=overrides)
+            t_est, ned_est = antenna_track(trace, origin)
+            err = metrics.horizontal_errors(t_est, ned_est, t_fix, ned_truth)
+            runs.append(OutageRun(drive.name, seq, mode, outs, t_fix, err, ned_est, t_est, trace))
+            drive_info.setdefault(drive.name, {"name": drive.name, "first_fix_s": first_fix, "end_s": drive.t_span_s[1],
+                                               "installation": trace.installation})  # fmt: skip
+            for o in outs:
+                row = metrics.outage_row(
+                    drive.name, o, t_fix, err, drive.speed_ref.t_s, drive.speed_ref.speed_mps, trace.t_bus_s, trace.bus_speed_mps
+                )
+                row["since_first_fix_s"] = o.start_s - first_fix
+                rows[mode].append(row)
+            maxima = [r["max_h_err_m"] for r in rows[mode][-len(outs) :] if r["max_h_err_m"] is not None]
+            worst = f"{max(maxima):.2f} m" if maxima else "- (no solution in the outage)"
+            progress(
+                f"[{k}/{n_runs}] {drive.name} seq {seq} ({len(outs)} outage{'s' if len(outs) != 1 else ''}) {mode}: "
+                f"max error {worst}, {time.perf_counter() - t0:.1f} s"
+            )
+    use = metrics.comparable(rows)
+    doc: dict[str, Any] = {"modes": {m: metrics.mode_summary(rows[m], use) for m in modes}}
+    ref = doc["modes"].get("nhc", {}).get("rms_max_h_err_m")
+    doc["reduction_vs_nhc_pct"] = {
+        m: metrics.reduction_pct(ref, doc["modes"][m]["rms_max_h_err_m"]) for m in modes if m != "nhc"
+    }
+    doc["schedule"] = {"outage_s": outage_s, "period_s": period_s, "offsets_s": list(offsets_s)}
+    doc["drives"] = list(drive_info.values())
+    doc["drives_without_outages"] = skipped
+    doc["runtime_s"] = time.perf_counter() - t_all
+    return OutageResult(doc, runs, truth)

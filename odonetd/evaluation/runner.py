@@ -1,0 +1,376 @@
+"""One drive through the daemon's own processing core, in one aiding mode: what the vehicle would get.
+
+    trace = run_drive(drive, "pseudo_odo", keep_fix=mask, model_path=Path("models/odonet.onnx"))
+
+The drive becomes the bytes of its two serial ports (:func:`odonetd.io.drive_stream.drive_stream`:
+IMU frames of the firmware protocol at 50 Hz with PPS, UBX NAV-PVT + NAV-HPPOSLLH, exactly what
+``tools/drive_to_recording.py`` writes), leaving out the fixes where ``keep_fix`` is False, and its
+records are fed to :class:`odonetd.core.ProcessingCore` (``feed`` + ``tick``, as ``odonetd replay``
+does). The trace holds, per IMU sample, the filter's solution (:class:`odonetd.core.CoreSample`),
+the speed frames the core put on CAN decoded from their bytes, and the network's raw and filtered
+speed and standstill flag; times are mapped back to the drive's time base (``t_drive = t_gps -
+gps0_s``, with ``gps0_s`` from the recording's first note record, the converter's convention).
+
+Aiding modes (issue 6), all configuration of the same core:
+
+- ``pseudo_odo``: the daemon as shipped: the core with the OdoNet model (NHC + the network speed as
+  pseudo-odometer + ZUPT/ZARU from the network's zero-velocity detector).
+- ``nhc``: the core without a model (``ProcessingCore(cfg, None)``: no pseudo-odometer); ZUPT/ZARU
+  from the IMU-only detector :func:`odonetd.nav.mounting.stationary_mask` on the 50 Hz samples,
+  given through :meth:`ProcessingCore.set_stationary` (the detector is the offline, centred-window
+  one: half a second of look-ahead, which if anything favours this baseline).
+- ``ref_odo``: as ``nhc``, plus the drive's reference speed at its own sample times as a wheel
+  odometer (``nav.odometer.wheel_sigma_mps``, 0.1 m/s) through :meth:`ProcessingCore.add_wheel_speed`.
+
+The installation (what an installer would configure): the mounting from the offline estimator on
+the drive (:func:`odonetd.speed.dataset.drive_mounting`, the one the training data are cleaned
+with), status ``coarse`` with the online refinement on; the lever arms from meta.yaml where it
+states them (the simulator's ``sim:`` block, or a publisher's "lever arms (forward, right, down)
+IMU [..] m, GNSS antenna [..] m"), else zero.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from odonetd.data.drive import Drive
+
+Array = np.ndarray
+
+MODES: tuple[str, ...] = ("nhc", "pseudo_odo", "ref_odo")
+WHEEL_LOOKAHEAD_S = 0.1  # wheel speeds are queued this far ahead of the IMU (applied at their own time)
+
+
+class EvaluationError(RuntimeError):
+    """The evaluation cannot run (drive unusable, core failure): one line for the user."""
+
+    exit_code = 1
+
+
+class InputRefused(EvaluationError):
+    """An input the user named was refused (the model and its card): a usage error."""
+
+    exit_code = 2
+
+
+@dataclass(frozen=True)
+class RunTrace:
+    """What the processing core produced on one drive, on the drive's time base."""
+
+    drive: str
+    mode: str
+    # per IMU sample (nan where the filter had no initialised solution)
+    t_s: Array  # (N,)
+    llh: Array  # (N, 3) IMU position, rad, rad, m
+    C_bn: Array  # (N, 3, 3)
+    C_bv: Array  # (N, 3, 3) mounting estimate in use
+    lever_gnss_v: Array  # (3,) IMU to antenna, vehicle frame, as configured
+    # the speed frames put on CAN, decoded from their bytes (nan where not available or not valid)
+    t_bus_s: Array  # (M,)
+    bus_speed_mps: Array  # (M,)
+    # the network (empty in modes without the model)
+    t_net_s: Array = field(default_factory=lambda: np.zeros(0))
+    speed_raw_mps: Array = field(default_factory=lambda: np.zeros(0))
+    speed_filtered_mps: Array = field(default_factory=lambda: np.zeros(0))
+    zero_velocity: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    filter_delay_s: float = 0.0
+    wall_s: float = 0.0  # time the core took on this drive
+    samples: int = 0  # IMU samples fed
+    counters: dict = field(default_factory=dict)
+    installation: dict = field(default_factory=dict)
+
+
+ProgressFn = Callable[[str], None]
+
+
+# --------------------------------------------------------------------------- installation
+
+_TRIPLE = r"\[\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*,\s*([-+0-9.eE]+)\s*\]"
+
+
+@dataclass(frozen=True)
+class Installation:
+    """What the installer configures for a drive's box: mounting and lever arms (vehicle frame)."""
+
+    C_bv: Array
+    mounting_status: str
+    lever_gnss_v: Array  # IMU -> antenna
+    lever_wheel_v: Array  # IMU -> wheel (NHC / speed) point
+    source: dict
+
+    def describe(self) -> dict:
+        from odonetd.nav.rotation import dcm_to_euler
+
+        return {
+            "mounting_rpy_deg": [round(float(v), 3) for v in np.degrees(dcm_to_euler(self.C_bv))],
+            "mounting_status": self.mounting_status,
+            "lever_gnss_v_m": [round(float(v), 4) for v in self.lever_gnss_v],
+            "lever_wheel_v_m": [round(float(v), 4) for v in self.lever_wheel_v],
+            **self.source,
+        }
+
+
+def lever_arms_from_meta(meta: dict) -> tuple[Array | None, Array | None, str]:
+    """(IMU->antenna, IMU->wheel point, source) in the vehicle frame, from a drive's meta.yaml; None where not stated."""
+    sim = meta.get("sim") if isinstance(meta, dict) else None
+    if isinstance(sim, dict) and "antenna_from_imu_v_m" in sim:
+        ant = np.asarray(sim["antenna_from_imu_v_m"], dtype=float)
+        wheel = -np.asarray(sim.get("imu_from_axle_v_m", (0.0, 0.0, 0.0)), dtype=float)
+        return ant, wheel, "meta.yaml sim"
+    text = str(meta.get("imu", "")) if isinstance(meta, dict) else ""
+    m_imu = re.search(r"lever arms[^\[]*IMU\s*" + _TRIPLE, text)
+    m_ant = re.search(r"GNSS antenna\s*" + _TRIPLE, text)
+    if m_imu and m_ant:
+        imu = np.array([float(x) for x in m_imu.groups()])
+        ant = np.array([float(x) for x in m_ant.groups()])
+        return ant - imu, None, "meta.yaml lever arms"
+    return None, None, "none stated (zero)"
+
+
+_INSTALL_CACHE: dict[tuple[str, float], Installation] = {}
+
+
+def installation_for(drive: Drive) -> Installation:
+    """Mounting from the offline estimator, lever arms from meta.yaml (module docstring). Cached per drive."""
+    key = (str(drive.path.resolve()), float(drive.imu.t_s[0]))
+    hit = _INSTALL_CACHE.get(key)
+    if hit is not None:
+        return hit
+    from odonetd.speed.dataset import drive_mounting
+
+    try:
+        est = drive_mounting(drive)
+    except ValueError as exc:
+        raise EvaluationError(f"{drive.path}: the offline mounting estimate failed: {exc}") from None
+    ant, wheel, src = lever_arms_from_meta(drive.meta)
+    inst = Installation(
+        C_bv=np.asarray(est.C_bv, dtype=float),
+        mounting_status="coarse",
+        lever_gnss_v=np.zeros(3) if ant is None else ant,
+        lever_wheel_v=np.zeros(3) if wheel is None else wheel,
+        source={"mounting_source": "odonetd.speed.dataset.drive_mounting", "lever_source": src},
+    )
+    _INSTALL_CACHE[key] = inst
+    return inst
+
+
+def drive_config(inst: Installation, model_path: Path | None = None, overrides: dict | None = None):
+    """The daemon's :class:`odonetd.config.Config` for this installation (built by the config loader)."""
+    from odonetd.config import config_from_mapping
+    from odonetd.nav.rotation import dcm_to_euler
+
+    nav: dict[str, Any] = {
+        "mounting": {"euler_deg": [float(v) for v in np.degrees(dcm_to_euler(inst.C_bv))], "status": inst.mounting_status},
+        "lever_arms": {
+            "gnss_antenna_v_m": [float(v) for v in inst.lever_gnss_v],
+            "wheel_point_v_m": [float(v) for v in inst.lever_wheel_v],
+        },
+    }
+    data: dict[str, Any] = {"nav": nav, "recorder": {"enabled": False}}
+    if model_path is not None:
+        data["speed"] = {"model": {"onnx_path": str(model_path), "card_path": str(Path(model_path).with_suffix(".json"))}}
+    if overrides:
+        _merge(data, overrides)
+    return config_from_mapping(data, source="<evaluation>")
+
+
+def _merge(a: dict, b: dict) -> None:
+    for k, v in b.items():
+        if isinstance(v, dict) and isinstance(a.get(k), dict):
+            _merge(a[k], v)
+        else:
+            a[k] = v
+
+
+_MODEL_CACHE: dict[str, Any] = {}
+
+
+def load_model_for(model_path: Path):
+    """The OdoNet model at ``model_path`` (card beside it, ``.json``) loaded and verified by the
+    daemon's own loader (:func:`odonetd.core.load_model`); cached. InputRefused when refused."""
+    from odonetd.config import config_from_mapping
+    from odonetd.core import load_model
+    from odonetd.params import ConfigError
+    from odonetd.speed.model import ModelError
+
+    model_path = Path(model_path)
+    key = str(model_path.resolve())
+    if key not in _MODEL_CACHE:
+        try:
+            cfg = config_from_mapping(
+                {"speed": {"model": {"onnx_path": str(model_path), "card_path": str(model_path.with_suffix(".json"))}}},
+                source="<evaluation>",
+            )
+            _MODEL_CACHE[key] = load_model(cfg)
+        except (ModelError, ConfigError, ValueError, OSError) as exc:
+            raise InputRefused(f"--model {model_path}: {' '.join(str(exc).split())}") from None
+    return _MODEL_CACHE[key]
+
+
+# ---------------------------------------------------------------------------------- replay
+
+
+def imu_stationary_mask(drive: Drive) -> tuple[Array, Array]:
+    """(t, flag) of the IMU-only zero-velocity detector on the drive's 50 Hz samples (drive time)."""
+    from odonetd.nav.mounting import stationary_mask
+    from odonetd.speed.cleaning import resample
+
+    t50, x = resample(drive.imu.t_s, np.column_stack([drive.imu.omega_ib_b, drive.imu.f_ib_b]))
+    ok = np.all(np.isfinite(x), axis=1)
+    t50, x = t50[ok], x[ok]
+    return t50, stationary_mask(t50, x[:, :3], x[:, 3:])
+
+
+_STREAM_CACHE: dict[tuple, list] = {}
+
+
+def _records(drive: Drive, timing, keep_fix: Array | None) -> list:
+    """The drive's recording records (the last few conversions are kept: the modes share them)."""
+    from odonetd.io.drive_stream import drive_stream
+
+    key = (str(drive.path.resolve()), float(drive.imu.t_s[0]), None if keep_fix is None else np.asarray(keep_fix, bool).tobytes())
+    hit = _STREAM_CACHE.get(key)
+    if hit is None:
+        try:
+            hit = drive_stream(drive, timing, keep_fix=keep_fix)
+        except ValueError as exc:
+            raise EvaluationError(f"{drive.path}: cannot be converted to a recording: {exc}") from None
+        while len(_STREAM_CACHE) >= 2:
+            _STREAM_CACHE.pop(next(iter(_STREAM_CACHE)))
+        _STREAM_CACHE[key] = hit
+    return hit
+
+
+def _gps0(records: list) -> float:
+    """``gps0_s`` of the converter's first note record (``t_drive = t_gps - gps0_s``)."""
+    import json
+
+    for rec in records[:1]:
+        if rec.source == "note":
+            try:
+                note = json.loads(rec.data)
+                return float(note["gps0_s"])
+            except (ValueError, KeyError, TypeError):
+                break
+    raise EvaluationError("the drive's recording does not start with the converter's note (gps0_s): cannot map its times back")
+
+
+def run_drive(
+    drive: Drive,
+    mode: str,
+    keep_fix: Array | None = None,
+    model_path: Path | None = None,
+    overrides: dict | None = None,
+) -> RunTrace:
+    """Replay ``drive`` through the processing core in ``mode`` (see module docstring)."""
+    from firmware_protocol import can_frames as cf
+    from odonetd.core import CoreSample, ProcessingCore
+    from odonetd.io.drive_stream import StreamTiming
+
+    if mode not in MODES:
+        raise ValueError(f"run_drive: mode {mode!r} is not one of {', '.join(MODES)}")
+    inst = installation_for(drive)
+    use_model = mode == "pseudo_odo"
+    if use_model and model_path is None:
+        raise InputRefused("the pseudo_odo mode needs a model (--model)")
+    cfg = drive_config(inst, model_path if use_model else None, overrides)
+    model = load_model_for(model_path) if use_model else None
+    records = _records(drive, StreamTiming(), keep_fix)
+    gps0 = _gps0(records)
+    # frames and samples stamped before the core's time base is GPS time (the first instants, on the
+    # receive clock) lie far outside the drive: only instants within the drive's span are kept
+    span_lo, span_hi = drive.imu.t_s[0] - 1.0 + gps0, drive.imu.t_s[-1] + 1.0 + gps0
+
+    # inputs the core takes besides the bytes, on navigation (GPS) time
+    if mode in ("nhc", "ref_odo"):
+        t_still, still = imu_stationary_mask(drive)
+        t_still = t_still + gps0
+    if mode == "ref_odo":
+        ok = np.isfinite(drive.speed_ref.speed_mps)
+        t_wheel = drive.speed_ref.t_s[ok] + gps0
+        v_wheel = drive.speed_ref.speed_mps[ok]
+    wheel_next = 0
+
+    ts: list[float] = []
+    llh: list[Array] = []
+    C_bn: list[Array] = []
+    C_bv: list[Array] = []
+    net: list[tuple[float, float, float, bool]] = []
+    delay = [0.0]
+    nan3 = np.full(3, np.nan)
+    nan33 = np.full((3, 3), np.nan)
+    core: ProcessingCore | None = None
+
+    def on_sample(s: CoreSample) -> None:
+        nonlocal wheel_next
+        if not span_lo <= s.t_s <= span_hi:
+            return
+        sol = s.solution
+        ts.append(s.t_s)
+        if sol is not None and sol.initialised:
+            llh.append(sol.llh)
+            C_bn.append(sol.C_bn)
+        else:
+            llh.append(nan3)
+            C_bn.append(nan33)
+        C_bv.append(s.C_bv)
+        p = s.pseudo
+        if p is not None:
+            net.append((p.t_s, p.speed_raw_mps, p.speed_filtered_mps, p.zero_velocity))
+            delay[0] = p.filter_delay_s
+        if mode == "pseudo_odo" or core is None or not core.nav_running:
+            return
+        # the IMU-only standstill flag for the coming interval
+        j = min(int(np.searchsorted(t_still, s.t_s)), t_still.size - 1)
+        core.set_stationary(s.t_s, bool(still[j]) if abs(t_still[j] - s.t_s) < 0.05 else False)
+        if mode == "ref_odo":
+            while wheel_next < t_wheel.size and t_wheel[wheel_next] <= s.t_s + WHEEL_LOOKAHEAD_S:
+                if t_wheel[wheel_next] > s.t_s - 0.1:
+                    core.add_wheel_speed(float(t_wheel[wheel_next]), float(v_wheel[wheel_next]))
+                wheel_next += 1
+
+    core = ProcessingCore(cfg, model, on_sample=on_sample)
+    t_bus: list[float] = []
+    v_bus: list[float] = []
+    t0 = time.perf_counter()
+    for rec in records:
+        if rec.source == "note":
+            continue
+        out = core.feed(rec.source, rec.data, rec.t_rx)
+        out += core.tick(rec.t_rx)
+        for fr in out:
+            if getattr(fr, "name", "") == "speed" and span_lo <= fr.t_s <= span_hi:
+                sf = cf.decode_speed(fr.data)
+                t_bus.append(fr.t_s)
+                v_bus.append(sf.speed_mps if sf.valid and sf.speed_mps is not None else math.nan)
+    wall = time.perf_counter() - t0
+    n = len(ts)
+    netarr = np.array(net, dtype=float).reshape(-1, 4)
+    snap = core.snapshot()
+    return RunTrace(
+        drive=drive.name,
+        mode=mode,
+        t_s=np.array(ts) - gps0,
+        llh=np.array(llh).reshape(n, 3),
+        C_bn=np.array(C_bn).reshape(n, 3, 3),
+        C_bv=np.array(C_bv).reshape(n, 3, 3),
+        lever_gnss_v=np.asarray(cfg.nav.lever_arms.gnss_antenna_v_m, dtype=float),
+        t_bus_s=np.array(t_bus) - gps0,
+        bus_speed_mps=np.array(v_bus, dtype=float),
+        t_net_s=netarr[:, 0] - gps0,
+        speed_raw_mps=netarr[:, 1],
+        speed_filtered_mps=netarr[:, 2],
+        zero_velocity=netarr[:, 3].astype(bool),
+        filter_delay_s=delay[0],
+        wall_s=wall,
+        samples=n,
+        counters=dict(snap.get("counters", {})),
+        installation=inst.describe(),
+    )

@@ -1,0 +1,243 @@
+#!/usr/bin/env python3
+"""Evaluate odonetd on recorded drives through the daemon's own processing core (issue 6).
+
+    python tools/evaluate.py speed DRIVE_DIR... [--model models/odonet.onnx] [--json] [--plots DIR]
+    python tools/evaluate.py outages DRIVE_DIR... --outage-s 60 --period-s 180 --offsets-s 60,120,180
+                                                  [--model ...] [--json] [--plots DIR]
+
+``speed``: the network's raw and filtered speed and the speed put on CAN (all GNSS used) against
+the drive's reference speed: RMSE, MAE, the paper's speed bins, zero-velocity confusion.
+``outages``: GNSS removed for ``--outage-s`` every ``--period-s`` from ``offset`` after the first
+fix (one sequence per offset), three aiding modes (nhc, pseudo_odo, ref_odo); the maximum
+horizontal error at the antenna per outage, its RMS over outages, the share of the distance, the
+bus speed error in the outages and the reduction against NHC only.
+
+A DRIVE_DIR is a drive folder (imu.csv, gnss.csv, speed_ref.csv, meta.yaml) or a folder of them.
+Progress goes to stderr; the result (a table, or one JSON object with --json) to stdout.
+Exit codes: 0 done, 2 bad arguments, a folder that is not a drive or a model that is refused
+(one line on stderr), 1 the evaluation failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from odonetd.data.drive import Drive, DriveError, find_drives, load_drive  # noqa: E402
+
+DEFAULT_MODEL = Path("models/odonet.onnx")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join((str(exc).strip() or type(exc).__name__).split())
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _jsonable(x):
+    """NaN and infinities become null (strict JSON); numpy scalars become Python numbers."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "item") and not isinstance(x, (str, bytes)):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def _offsets(text: str) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of seconds") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("need at least one offset")
+    return vals
+
+
+def _modes(text: str) -> tuple[str, ...]:
+    from odonetd.evaluation.runner import MODES
+
+    vals = tuple(v.strip() for v in text.split(",") if v.strip())
+    bad = [v for v in vals if v not in MODES]
+    if bad or not vals:
+        raise argparse.ArgumentTypeError(f"{text!r}: modes are {', '.join(MODES)}")
+    return vals
+
+
+def load_drives(paths: list[str]) -> list[Drive]:
+    """Every DRIVE_DIR (or every drive inside a folder of drives), validated before anything runs."""
+    drives: list[Drive] = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir() and not (path / "imu.csv").exists():
+            inner = find_drives(path)
+            if inner:
+                drives.extend(load_drive(d) for d in inner)
+                continue
+        drives.append(load_drive(path))
+    names = [d.name for d in drives]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise DriveError(f"drive name(s) given twice: {', '.join(dup)}")
+    return drives
+
+
+def _overrides(args: argparse.Namespace) -> dict | None:
+    """The --config file as a mapping, checked by the daemon's own config loader (ConfigError)."""
+    if not args.config:
+        return None
+    from odonetd.config import config_from_mapping, parse_yaml
+    from odonetd.params import ConfigError
+
+    path = Path(args.config)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: config file cannot be read: {exc.strerror or exc}") from None
+    data = parse_yaml(text, str(path)) or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: is not a mapping of config sections")
+    config_from_mapping(data, source=str(path))  # refuse unknown keys and bad values now
+    return data
+
+
+def _model_path(args: argparse.Namespace) -> Path:
+    p = Path(args.model)
+    if not p.is_absolute() and not p.exists() and (REPO / p).exists():
+        p = REPO / p
+    return p
+
+
+def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
+    from odonetd.evaluation.experiments import speed_experiment
+    from odonetd.evaluation.runner import load_model_for
+
+    t0 = time.perf_counter()
+    load_model_for(_model_path(args))  # refuse a bad model before minutes of work
+    res = speed_experiment(drives, model_path=_model_path(args), progress=_progress, overrides=_overrides(args))
+    res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
+    if args.plots:
+        from odonetd.evaluation.plots import speed_figures
+
+        for p in speed_figures(res.series, Path(args.plots)):
+            _progress(f"wrote {p}")
+    if args.json:
+        print(json.dumps(_jsonable(res.doc), indent=1, allow_nan=False))
+    else:
+        from odonetd.evaluation.tables import speed_table
+
+        print(speed_table(res.doc))
+    _progress(f"speed evaluation of {len(drives)} drive(s) took {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
+    from odonetd.evaluation.experiments import outage_experiment
+    from odonetd.evaluation.runner import load_model_for
+
+    from odonetd.evaluation.runner import MODES
+
+    t0 = time.perf_counter()
+    modes = args.modes or MODES
+    if "pseudo_odo" in modes:
+        load_model_for(_model_path(args))  # refuse a bad model before minutes of work
+    res = outage_experiment(
+        drives, args.outage_s, args.period_s, args.offsets_s, model_path=_model_path(args), modes=modes, progress=_progress,
+        overrides=_overrides(args),
+    )
+    res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
+    if args.plots:
+        from odonetd.evaluation.plots import outage_figures
+
+        for p in outage_figures(res, Path(args.plots)):
+            _progress(f"wrote {p}")
+    if args.json:
+        print(json.dumps(_jsonable(res.doc), indent=1, allow_nan=False))
+    else:
+        from odonetd.evaluation.tables import outage_table
+
+        print(outage_table(res.doc))
+    _progress(f"outage evaluation of {len(drives)} drive(s) took {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="evaluate.py", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("drives", nargs="+", metavar="DRIVE_DIR", help="drive folder(s), or a folder of drive folders")
+        p.add_argument("--model", default=str(DEFAULT_MODEL), help=f"OdoNet ONNX file (default {DEFAULT_MODEL}; its card beside it)")
+        p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+        p.add_argument("--plots", metavar="DIR", help="also write PNG figures into DIR")
+        p.add_argument("--verbose", action="store_true", help="also show the core's log lines (state changes)")
+        p.add_argument("--config", metavar="YAML", help="daemon config (partial) applied over the defaults and each "
+                       "drive's installation (mounting, lever arms), e.g. to evaluate other nav settings")  # fmt: skip
+
+    p = sub.add_parser("speed", help="speed errors against the reference speed (all GNSS used)")
+    common(p)
+    p.set_defaults(func=cmd_speed)
+    p = sub.add_parser("outages", help="position error in mimic GNSS outages, three aiding modes")
+    common(p)
+    p.add_argument("--outage-s", type=float, default=60.0, help="outage duration (default 60 s)")
+    p.add_argument("--period-s", type=float, default=180.0, help="time from one outage start to the next (default 180 s)")
+    p.add_argument("--offsets-s", type=_offsets, default=[60.0, 120.0, 180.0],
+                   help="first outage start after the first fix, one sequence per offset (default 60,120,180)")  # fmt: skip
+    p.add_argument("--modes", type=_modes, default=None, help="aiding modes to run (default nhc,pseudo_odo,ref_odo)")
+    p.set_defaults(func=cmd_outages)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    import logging
+
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR, format="  %(name)s: %(message)s", stream=sys.stderr)
+    if args.command == "outages":
+        from odonetd.evaluation.schedule import check_schedule_args
+
+        try:
+            check_schedule_args(args.outage_s, args.period_s, args.offsets_s)
+        except ValueError as exc:
+            ap.exit(2, f"evaluate.py outages: {_one_line(exc)}\n")
+    try:
+        drives = load_drives(args.drives)
+    except DriveError as exc:
+        print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    from odonetd.evaluation.runner import EvaluationError
+    from odonetd.params import ConfigError
+
+    try:
+        _overrides(args)
+    except ConfigError as exc:
+        print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    try:
+        return int(args.func(args, drives))
+    except DriveError as exc:
+        print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except EvaluationError as exc:
+        print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
