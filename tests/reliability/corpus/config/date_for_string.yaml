@@ -1,0 +1,1 @@
+output: {channel: 2024-01-01}

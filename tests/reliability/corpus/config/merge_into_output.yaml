@@ -1,0 +1,1 @@
+output: {<<: {queue_max: 5}}

@@ -1,0 +1,2 @@
+base: &b {queue_max: 5}
+output: {<<: *b}

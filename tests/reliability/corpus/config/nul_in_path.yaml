@@ -1,0 +1,1 @@
+inputs: {imu: {port: "/dev/tty\0USB0"}}

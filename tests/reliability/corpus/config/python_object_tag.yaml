@@ -1,0 +1,1 @@
+!!python/object/apply:os.system ['echo owned']

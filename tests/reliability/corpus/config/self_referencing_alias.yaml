@@ -1,0 +1,2 @@
+inputs: &a {imu: *a}
+nav: {gnss: {fix_types: &b [*b]}}

@@ -1,0 +1,2 @@
+output:
+	queue_max: 5
