@@ -121,7 +121,7 @@ class RecorderConfig:
     directory: Path = param(Path("/var/log/odonetd/recordings"), doc="where the recording files go")
     rotate_mb: float = param(16.0, lo=0.01, hi=4096.0, unit="MiB", doc="start a new file beyond this size")
     max_total_mb: float = param(512.0, lo=0.1, hi=1e6, unit="MiB", doc="delete the oldest files beyond this total")
-    flush_period_s: float = param(1.0, lo=0.05, hi=1.0, unit="s", doc="write + fsync at least this often")
+    flush_period_s: float = param(0.5, lo=0.05, hi=1.0, unit="s", doc="write + fsync at least this often (a power cut loses at most this plus one flush)")
 
 
 @dataclass(frozen=True)
@@ -266,6 +266,10 @@ def parse_yaml(text: str, source: str) -> Any:
                 f"{source}:{mark.line + 1}:{mark.column + 1}: YAML syntax error: {problem}"
             ) from None
         raise ConfigError(f"{source}: YAML syntax error: {problem}") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: YAML refused: nested too deep") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"{source}: YAML value refused: {str(exc).splitlines()[0]}") from None
 
 
 def config_from_mapping(data: Any, source: str = "<config>") -> Config:

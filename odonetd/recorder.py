@@ -12,7 +12,7 @@ File layout (little-endian), written once here as data and used by writer and re
 converter's synthetic clock). Chunks longer than 65535 bytes are split.
 
 Crash safety: records are appended to an in-memory buffer and written + fsync'ed at least once
-per ``flush_period_s`` (1 s), so a power cut loses at most the last second. A torn last record
+per ``flush_period_s`` (0.5 s by default), so a power cut loses at most the last second. A torn last record
 (power cut mid-write) is detected (short header, short payload or bad CRC at the end of a file)
 and skipped on replay; damage in the middle of a file is counted and the reader resynchronises
 on the next record magic. Files rotate at ``rotate_bytes`` and the oldest are deleted while the
@@ -150,7 +150,7 @@ class Recorder:
         *,
         rotate_bytes: int = 16 * 1024 * 1024,
         max_total_bytes: int = 256 * 1024 * 1024,
-        flush_period_s: float = 1.0,
+        flush_period_s: float = 0.5,
         fsync: bool = True,
         clock=time.monotonic,
     ) -> None:

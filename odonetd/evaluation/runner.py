@@ -104,6 +104,8 @@ class Installation:
     lever_gnss_v: Array  # IMU -> antenna
     lever_wheel_v: Array  # IMU -> wheel (NHC / speed) point
     source: dict
+    arw_deg_per_sqrt_h: float | None = None  # in-vehicle IMU noise measured at a standstill (None: defaults)
+    vrw_mps_per_sqrt_h: float | None = None
 
     def describe(self) -> dict:
         from odonetd.nav.rotation import dcm_to_euler
@@ -113,6 +115,8 @@ class Installation:
             "mounting_status": self.mounting_status,
             "lever_gnss_v_m": [round(float(v), 4) for v in self.lever_gnss_v],
             "lever_wheel_v_m": [round(float(v), 4) for v in self.lever_wheel_v],
+            "arw_deg_per_sqrt_h": None if self.arw_deg_per_sqrt_h is None else round(self.arw_deg_per_sqrt_h, 3),
+            "vrw_mps_per_sqrt_h": None if self.vrw_mps_per_sqrt_h is None else round(self.vrw_mps_per_sqrt_h, 3),
             **self.source,
         }
 
@@ -150,12 +154,22 @@ def installation_for(drive: Drive) -> Installation:
     except ValueError as exc:
         raise EvaluationError(f"{drive.path}: the offline mounting estimate failed: {exc}") from None
     ant, wheel, src = lever_arms_from_meta(drive.meta)
+    # the IMU noise in the running car (engine vibration), as nav.replay.drive_setup configures it:
+    # the defaults' ARW of 1 deg/sqrt(h) is 3.5x too small on gnssimu, and the covariance collapses
+    from odonetd.nav.config import ImuNoiseConfig
+    from odonetd.nav.mounting import stationary_mask
+    from odonetd.nav.replay import measured_imu_noise
+
+    arw, vrw = measured_imu_noise(drive, stationary_mask(drive.imu.t_s, drive.imu.omega_ib_b, drive.imu.f_ib_b))
+    dflt = ImuNoiseConfig()
     inst = Installation(
         C_bv=np.asarray(est.C_bv, dtype=float),
         mounting_status="coarse",
         lever_gnss_v=np.zeros(3) if ant is None else ant,
         lever_wheel_v=np.zeros(3) if wheel is None else wheel,
         source={"mounting_source": "odonetd.speed.dataset.drive_mounting", "lever_source": src},
+        arw_deg_per_sqrt_h=max(dflt.arw_deg_per_sqrt_h, arw),
+        vrw_mps_per_sqrt_h=max(dflt.vrw_mps_per_sqrt_h, vrw),
     )
     _INSTALL_CACHE[key] = inst
     return inst
@@ -173,6 +187,8 @@ def drive_config(inst: Installation, model_path: Path | None = None, overrides: 
             "wheel_point_v_m": [float(v) for v in inst.lever_wheel_v],
         },
     }
+    if inst.arw_deg_per_sqrt_h is not None:
+        nav["imu"] = {"arw_deg_per_sqrt_h": inst.arw_deg_per_sqrt_h, "vrw_mps_per_sqrt_h": inst.vrw_mps_per_sqrt_h}
     data: dict[str, Any] = {"nav": nav, "recorder": {"enabled": False}}
     if model_path is not None:
         data["speed"] = {"model": {"onnx_path": str(model_path), "card_path": str(Path(model_path).with_suffix(".json"))}}

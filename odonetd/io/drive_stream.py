@@ -101,6 +101,25 @@ def _velocity_from_positions(t: np.ndarray, llh: np.ndarray) -> np.ndarray:
     return v
 
 
+def _sd_from_positions(t: np.ndarray, llh: np.ndarray, half_window: int = 5) -> np.ndarray:
+    """Per-fix NED std seen in the positions themselves: the RMS, over ``half_window`` fixes each
+    side, of each fix's distance from the chord of its two neighbours (white noise sd s gives
+    about 1.5 s^2; a vehicle's own motion at 5 Hz adds < 1 cm). Where a file publishes no std,
+    this keeps the bursts of decimetre noise (WID) from being sent as 5 cm fixes."""
+    n = len(t)
+    if n < 3:
+        return np.zeros((n, 3))
+    p = np.array([llh_to_ned(x, llh[0]) for x in llh])
+    w = (t[1:-1] - t[:-2]) / np.maximum(t[2:] - t[:-2], 1e-3)
+    r2 = np.zeros((n, 3))
+    r2[1:-1] = (p[1:-1] - (p[:-2] + (p[2:] - p[:-2]) * w[:, None])) ** 2 / 1.5
+    r2[0], r2[-1] = r2[1], r2[-2]
+    c = np.vstack([np.zeros((1, 3)), np.cumsum(r2, axis=0)])
+    lo = np.clip(np.arange(n) - half_window, 0, n)
+    hi = np.clip(np.arange(n) + half_window + 1, 0, n)
+    return np.sqrt((c[hi] - c[lo]) / (hi - lo)[:, None])
+
+
 def drive_fixes(gnss, gps0_s: float) -> list[GnssFix]:
     """GnssFix for every row of a drive's GNSS series, missing values filled (module doc)."""
     t = np.asarray(gnss.t_s, dtype=float)
@@ -109,13 +128,14 @@ def drive_fixes(gnss, gps0_s: float) -> list[GnssFix]:
     v = np.asarray(gnss.v_n, dtype=float)
     need_v = ~np.all(np.isfinite(v), axis=1)
     v_pos = _velocity_from_positions(t, llh) if need_v.any() else None
+    sd_pos = _sd_from_positions(t, llh) if not np.all(np.isfinite(sd)) else None
     out = []
     for i in range(len(t)):
         ft = DRIVE_FIX_CODES.get(int(gnss.fix[i]), FixType.SINGLE)
         s = sd[i]
         if not np.all(np.isfinite(s)):
             h = FALLBACK_SD_M.get(ft, 3.0)
-            s = np.array([h, h, 2 * h])
+            s = np.maximum(np.array([h, h, 2 * h]), sd_pos[i])
         vi = v[i]
         sd_v = float("nan")
         if need_v[i]:
