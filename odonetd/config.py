@@ -166,11 +166,20 @@ class CoreConfig:
     fault_hold_s: float = param(
         2.0, lo=0.0, hi=600.0, unit="s", doc="an input fault (IMU status, NaN, gap, clock jump) flags degraded this long"
     )
+    stuck_samples: int = param(
+        25, lo=3, hi=10000,
+        doc="an IMU axis repeating its raw value bit for bit this many samples in a row is stuck: "
+        "counted (imu.stuck_axis) and flagged degraded (a live MEMS axis never repeats that long)",
+    )
     imu_timeout_s: float = param(
         0.2, lo=0.05, hi=10.0, unit="s", doc="no IMU sample for this long: speed frames 'not available', IMU stale"
     )
     gnss_timeout_s: float = param(2.0, lo=0.2, hi=60.0, unit="s", doc="no UBX message for this long: GNSS stale")
     gnss_aided_within_s: float = param(1.0, lo=0.1, hi=60.0, unit="s", doc="gnss_aided flag: a fix used within this")
+    gnss_disagree_s: float = param(
+        3.0, lo=0.2, hi=600.0, unit="s",
+        doc="usable fixes arriving but none taken by the filter for this long: the speed is flagged degraded",
+    )
 
 
 @dataclass(frozen=True)

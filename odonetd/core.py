@@ -36,7 +36,11 @@ Flags of the speed frame:
   fresh; before the filter is up (``core.output_before_nav``), the network speed is sent valid and
   degraded when a mounting is known, since it is then the best speed there is.
 - ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
-- ``zero_velocity``: the standstill detector's flag (the navigator's ZUPT switch).
+- ``zero_velocity``: the standstill switch the navigator is using for ZUPT/ZARU (the network's
+  zero-velocity test, unless the filter's speed contradicts it: ``nav.zupt.moving_speed_mps``)
+  AND the filter's forward speed not clearly above the detector's threshold:
+  ``|speed| <= speed.zero_velocity_mps + 2 sd``. A false standstill of the network while the
+  filter knows the vehicle is moving is thus not claimed on the bus.
 - ``degraded``: time not synchronised to PPS (coarse or unsynced), std above
   ``core.degraded_sd_mps``, an IMU fault (status bits, NaN, gap, clock jump) or a filter restart
   within ``core.fault_hold_s``, or an IMU whose reported rate is not the model's.
@@ -186,6 +190,8 @@ class _Counters:
     rate_mismatch: bool = False
     latency_s: float | None = None
     pvt_rx: dict = field(default_factory=dict)
+    prev_raw: np.ndarray | None = None  # last IMU sample (6 values), for the stuck-axis test
+    same_run: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=int))  # repeats per axis
 
 
 class ProcessingCore:
@@ -274,6 +280,7 @@ class ProcessingCore:
         if self._esf_sched is not None:
             self._esf_sched.reset()
         self._c.last_imu_t = None
+        self._c.last_fix = None  # after a confirmed time jump, fixes on the new time base are welcome
 
     # ------------------------------------------------------------------ inputs
 
@@ -336,6 +343,10 @@ class ProcessingCore:
     def feed_fix(self, fix: GnssFix, t_rx: float) -> None:
         """A GNSS fix (decoded from UBX, or injected by a test) received at ``t_rx``."""
         c = self._c
+        if c.last_fix is not None and fix.t_s <= c.last_fix.t_s:
+            # a repeated epoch (a flooded or looping port) or one from the past: never to the filter twice
+            self.health.count("gnss.fix_duplicate" if fix.t_s == c.last_fix.t_s else "gnss.fix_time_backwards")
+            return
         itow = int(round((fix.t_s % 604800) * 1000))
         rx, time_ok = c.pvt_rx.get(itow, (t_rx, True))
         if time_ok:
@@ -415,6 +426,14 @@ class ProcessingCore:
             if self.pseudo is not None:
                 self.pseudo.push(t, omega, f)  # counted and resets its window
             return self._outputs(t, tstate, None)
+        raw = np.concatenate([omega, f])
+        if c.prev_raw is not None:
+            c.same_run = np.where(raw == c.prev_raw, c.same_run + 1, 0)
+        c.prev_raw = raw
+        if np.any(c.same_run >= cfg.core.stuck_samples):
+            if np.any(c.same_run == cfg.core.stuck_samples):
+                self.health.count("imu.stuck_axis")  # once per episode and axis
+            c.fault_until = t + cfg.core.fault_hold_s
         if c.last_imu_t is not None:
             dt = t - c.last_imu_t
             if dt <= 0:
@@ -481,9 +500,9 @@ class ProcessingCore:
                 speed_mps=_clamp(sol.speed_mps, 327.0),
                 speed_sd_mps=sd,
                 valid=bool(sd <= cfg.invalid_sd_mps),
-                zero_velocity=bool(sol.stationary),
+                zero_velocity=self._standstill(sol),
                 gnss_aided=bool(sol.time_since_gnss_s <= cfg.gnss_aided_within_s),
-                degraded=bool(fault or time_bad or sd > cfg.degraded_sd_mps),
+                degraded=bool(fault or time_bad or sd > cfg.degraded_sd_mps or self._gnss_disagrees(t, sol)),
                 direction_unknown=False,
                 latency_ms=latency,
                 counter=counter,
@@ -502,6 +521,20 @@ class ProcessingCore:
                 counter=counter,
             )
         return cf.SpeedFrame.not_available(counter)
+
+    def _gnss_disagrees(self, t: float, sol: NavSolution) -> bool:
+        """Usable fixes keep arriving but the filter has taken none for a while: the filter and GNSS
+        disagree (an IMU fault, a GNSS jump), which is not an outage: the speed is flagged degraded."""
+        fix = self._c.last_fix
+        if fix is None or t - fix.t_s > 1.0 or sol.time_since_gnss_s <= self.cfg.core.gnss_disagree_s:
+            return False
+        sd = np.asarray(fix.sd_ned_m, dtype=float)
+        return bool(not fix.has_sd or max(sd[0], sd[1]) <= self.cfg.nav.gnss.max_sd_m)
+
+    def _standstill(self, sol: NavSolution) -> bool:
+        """The speed frame's zero-velocity flag (module docstring)."""
+        thr = self.cfg.speed.zero_velocity_mps + 2.0 * sol.speed_sd_mps
+        return bool(sol.stationary and abs(sol.speed_mps) <= thr)
 
     def _emit_speed(self, t: float, frame: cf.SpeedFrame) -> OutFrame:
         self.health.count("out.speed_frames")
@@ -528,7 +561,9 @@ class ProcessingCore:
         lc = self.imu_decoder.counters
         uc = self.ubx.counters
         n = sum(getattr(lc, k) for k in _IMU_ERRORS) + sum(getattr(uc, k) for k in _UBX_ERRORS)
-        return n + self.health.get("imu.non_finite") + self.health.get("imu.time_not_increasing")
+        return (n + self.health.get("imu.non_finite") + self.health.get("imu.time_not_increasing")
+                + self.health.get("imu.stuck_axis") + self.health.get("gnss.fix_duplicate")
+                + self.health.get("gnss.fix_time_backwards"))
 
     def _sync_health(self) -> None:
         h = self.health

@@ -126,12 +126,19 @@ core:
   # an input fault (IMU status, NaN, gap, clock jump) flags degraded this long [s; range 0.0 ..
   # 600.0]
   fault_hold_s: 2.0
+  # an IMU axis repeating its raw value bit for bit this many samples in a row is stuck: counted
+  # (imu.stuck_axis) and flagged degraded (a live MEMS axis never repeats that long) [range 3 ..
+  # 10000]
+  stuck_samples: 25
   # no IMU sample for this long: speed frames 'not available', IMU stale [s; range 0.05 .. 10.0]
   imu_timeout_s: 0.2
   # no UBX message for this long: GNSS stale [s; range 0.2 .. 60.0]
   gnss_timeout_s: 2.0
   # gnss_aided flag: a fix used within this [s; range 0.1 .. 60.0]
   gnss_aided_within_s: 1.0
+  # usable fixes arriving but none taken by the filter for this long: the speed is flagged
+  # degraded [s; range 0.2 .. 600.0]
+  gnss_disagree_s: 3.0
 # navigation filter (INS/GNSS EKF)
 nav:
   # IMU noise and bias model
@@ -215,6 +222,12 @@ nav:
     # scale and offset are estimated only within this time of a used GNSS fix, otherwise held [s;
     # range 0.0 .. 60.0]
     hold_after_gnss_s: 1.0
+    # within hold_after_gnss_s of a usable GNSS fix (type, std and latency accepted, whether or
+    # not the gate lets it in), the pseudo-odometer update corrects only its own scale and offset
+    # (a Schmidt 'consider' update: zero gain for the navigation states), so a network error of ~1
+    # m/s neither pulls the GNSS-aided velocity nor, by that, gets the fixes gated out; without
+    # fixes it is applied fully (scale and offset held)
+    pseudo_calibrate_only_with_gnss: true
   # zero velocity and zero angular rate updates
   zupt:
     # apply ZUPT and ZARU while the vehicle is flagged stationary
@@ -226,6 +239,17 @@ nav:
     # time between ZUPT/ZARU updates (0: every sample); ZARU uses the mean rate over it [s; range
     # 0.0 .. 10.0]
     interval_s: 0.1
+    # 0 (default): the detector's standstill is always used. Above 0: it is not used (no
+    # ZUPT/ZARU, NHC stays on; counted) while the filter's forward speed is above this by more
+    # than 3 sd, against a false standstill of the network while moving; off by default because on
+    # the jumpy-RTK WID drives the filter is then the one that is wrong at true standstills
+    # (wid_trial07 RMS 3.0 -> 9.0 m) [m/s; range 0.0 .. 10.0]
+    moving_speed_mps: 0.0
+    # soft-use a ZUPT after gating.soft_after rejections like the other updates (default); off: a
+    # ZUPT refused again and again is taken for a false standstill while moving and left out
+    # (helps the demo's false standstills, hurts the jumpy-RTK WID drives: wid_trial07 RMS 3.0 ->
+    # 15.7 m)
+    soft_use: true
   # innovation gating
   gating:
     # a component with y^2/S above this is rejected (3.84 = chi-square 1 dof, 95 %) [range 0.1 ..
@@ -242,6 +266,11 @@ nav:
     # after a glitch, fixes are left out at most this long; then gated (and soft-used) again [s;
     # range 0.0 .. 600.0]
     gnss_glitch_s: 3.0
+    # update kinds whose run of soft_after rejections means the FILTER is off (a real wheel
+    # odometer): the next one grows the velocity variances until its NIS is just below the gate
+    # and is then used with its own variance (inflating R instead gives a gain near zero: a lock-
+    # out); counted
+    inflate_kinds: [wheel_odo]
     # after GNSS is rejected this long without a fix used, position and velocity are reset to GNSS
     # [s; range 0.5 .. 3600.0]
     gnss_reset_after_s: 10.0
@@ -342,19 +371,21 @@ speed:
   # order of the fir_short filter [range 2 .. 256]
   fir_short_order: 24
   # kalman*: std of one raw network speed [m/s; range 0.01 .. 10.0]
-  kalman_meas_sd_mps: 0.5
+  kalman_meas_sd_mps: 2.0
   # kalman: random-walk acceleration power spectral density [m^2/s^3; range 1e-06 .. 100.0]
-  kalman_accel_psd: 0.5
+  kalman_accel_psd: 0.05
   # kalman_imu: white noise on the forward specific force [m/s^2; range 0.0001 .. 10.0]
-  kalman_imu_accel_sd: 0.3
+  kalman_imu_accel_sd: 1.0
   # kalman_imu: random walk of (road slope * g + accel bias) [m^2/s^5; range 1e-08 .. 10.0]
-  kalman_imu_bias_psd: 0.01
+  kalman_imu_bias_psd: 0.001
   # speed below this means standstill [m/s; range 0.0 .. 5.0]
   zero_velocity_mps: 0.1
   # which speed the zero-velocity test uses [one of raw, filtered]
   zero_velocity_source: filtered
-  # std of the pseudo-odometer measurement [m/s; range 0.01 .. 10.0]
-  pseudo_odo_sd_mps: 0.3
+  # std of the pseudo-odometer measurement (the paper's 0.3 is not what this model reaches on
+  # unseen drives: filtered RMSE 0.8-0.9 m/s on WID leave-one-out, models/README.md) [m/s; range
+  # 0.01 .. 10.0]
+  pseudo_odo_sd_mps: 1.0
   # a gap between samples longer than this restarts the window and the filter [s; range 0.0 ..
   # 10.0]
   max_gap_s: 0.1
@@ -382,8 +413,9 @@ recorder:
   rotate_mb: 16.0
   # delete the oldest files beyond this total [MiB; range 0.1 .. 1000000.0]
   max_total_mb: 512.0
-  # write + fsync at least this often [s; range 0.05 .. 1.0]
-  flush_period_s: 1.0
+  # write + fsync at least this often (a power cut loses at most this plus one flush) [s; range
+  # 0.05 .. 1.0]
+  flush_period_s: 0.5
 # saved estimator state
 persistence:
   # biases, mounting, odometer scale/offset

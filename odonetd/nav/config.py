@@ -120,6 +120,14 @@ class OdometerConfig:
         unit="s",
         doc="scale and offset are estimated only within this time of a used GNSS fix, otherwise held",
     )
+    pseudo_calibrate_only_with_gnss: bool = param(
+        True,
+        doc="within hold_after_gnss_s of a usable GNSS fix (type, std and latency accepted, whether or not the "
+        "gate lets it in), the pseudo-odometer update corrects only its own scale and offset (a Schmidt "
+        "'consider' update: zero gain for the navigation states), so a network error of ~1 m/s neither "
+        "pulls the GNSS-aided velocity nor, by that, gets the fixes gated out; without fixes it is applied "
+        "fully (scale and offset held)",
+    )
 
 
 @dataclass(frozen=True)
@@ -133,6 +141,22 @@ class ZuptConfig:
         hi=10.0,
         unit="s",
         doc="time between ZUPT/ZARU updates (0: every sample); ZARU uses the mean rate over it",
+    )
+    moving_speed_mps: float = param(
+        0.0,
+        lo=0.0,
+        hi=10.0,
+        unit="m/s",
+        doc="0 (default): the detector's standstill is always used. Above 0: it is not used (no ZUPT/ZARU, NHC "
+        "stays on; counted) while the filter's forward speed is above this by more than 3 sd, against a false "
+        "standstill of the network while moving; off by default because on the jumpy-RTK WID drives the filter "
+        "is then the one that is wrong at true standstills (wid_trial07 RMS 3.0 -> 9.0 m)",
+    )
+    soft_use: bool = param(
+        True,
+        doc="soft-use a ZUPT after gating.soft_after rejections like the other updates (default); off: a ZUPT "
+        "refused again and again is taken for a false standstill while moving and left out (helps the demo's "
+        "false standstills, hurts the jumpy-RTK WID drives: wid_trial07 RMS 3.0 -> 15.7 m)",
     )
 
 
@@ -162,6 +186,12 @@ class GatingConfig:
         hi=600.0,
         unit="s",
         doc="after a glitch, fixes are left out at most this long; then gated (and soft-used) again",
+    )
+    inflate_kinds: tuple[str, ...] = param(
+        ("wheel_odo",),
+        doc="update kinds whose run of soft_after rejections means the FILTER is off (a real wheel odometer): "
+        "the next one grows the velocity variances until its NIS is just below the gate and is "
+        "then used with its own variance (inflating R instead gives a gain near zero: a lock-out); counted",
     )
     gnss_reset_after_s: float = param(
         10.0,

@@ -162,6 +162,8 @@ class Navigator:
     ):
         self.cfg = cfg = cfg or NavConfig()
         self._health = HealthCounters()
+        # detector standstills refused because the filter's speed contradicts them (see _contradicted_standstill)
+        self._health.counters.setdefault("standstill_refused_moving", 0)
         self._average = cfg.imu.sample_convention == "average"
         self._gate = cfg.gating.nis_threshold
         self._allowed_fix = set()
@@ -216,7 +218,12 @@ class Navigator:
         q[17:19] = (m.rw_deg_per_sqrt_h * DEG / 60.0) ** 2
         self._q = q
         self._held_cache: dict[tuple[bool, bool, bool], tuple[Array, Array]] = {}
+        self._all3 = np.ones(3, dtype=bool)
+        self._zupt_vetoed = False  # the detector's standstill is contradicted by the filter's speed
+        self._calib_only = np.ones(ekf.N, dtype=bool)  # held mask of the consider update: all but s, o
+        self._calib_only[[ekf.ODO_SCALE, ekf.ODO_OFFSET]] = False
         self._soft_after = cfg.gating.soft_after
+        self._inflate_kinds = frozenset(cfg.gating.inflate_kinds)
         self._streaks: dict[str, Array] = {}  # consecutive rejections per update kind and component
         self._last_dx: Array | None = None
         self._gnss_prev: tuple[float, Array] | None = None  # (t, a-posteriori innovation) of the last fix
@@ -234,6 +241,7 @@ class Navigator:
         self._seq = 0
         self._stationary: bool | None = None
         self._t_last_gnss = -math.inf
+        self._t_last_fix_ok = -math.inf  # last fix that could be used (see _gnss_arriving)
         self._t_last_nhc = -math.inf
         self._t_last_zupt = -math.inf
         self._gyro_acc = [0.0] * 7  # sums of the raw gyro (x, y, z, x^2, y^2, z^2, n) since the last ZARU
@@ -373,7 +381,7 @@ class Navigator:
             odo_offset_mps=self._odo_offset,
             odo_offset_sd_mps=float(sd[16]),
             time_since_gnss_s=st.t_s - self._t_last_gnss,
-            stationary=bool(self._stationary),
+            stationary=bool(self._stationary) and not self._zupt_vetoed,  # the switch in use
         )
 
     def persisted(self) -> PersistedNavState:
@@ -424,10 +432,18 @@ class Navigator:
             return "coarse"
         return "none"
 
+    def _gnss_recent(self) -> bool:
+        """A GNSS fix used within ``odometer.hold_after_gnss_s``: the odometer calibration is estimated."""
+        return self._state.t_s - self._t_last_gnss <= self.cfg.odometer.hold_after_gnss_s
+
+    def _gnss_arriving(self) -> bool:
+        """A usable fix (type and std accepted, in time) within ``odometer.hold_after_gnss_s``,
+        whether or not the gate let it in: GNSS, not the pseudo-odometer, is to correct the velocity."""
+        return self._state.t_s - self._t_last_fix_ok <= self.cfg.odometer.hold_after_gnss_s
+
     def _held(self) -> tuple[Array, Array]:
         """(held mask, process-noise densities) for the current situation (cached)."""
-        t = self._state.t_s
-        gnss_recent = t - self._t_last_gnss <= self.cfg.odometer.hold_after_gnss_s
+        gnss_recent = self._gnss_recent()
         aligning = self._mode is FusionMode.ALIGNING
         key = (gnss_recent, aligning, self.cfg.mounting.online)
         hit = self._held_cache.get(key)
@@ -554,6 +570,7 @@ class Navigator:
         if age > self.cfg.gnss.max_latency_s + 1e-6:
             self._health.count("gnss_too_late")
             return
+        self._t_last_fix_ok = st.t_s
         if self._mode is FusionMode.ALIGNING and v_est is not None and self._course_ok(fix.t_s, v_est):
             self._set_heading(fix, sd, v_est)
             return
@@ -603,7 +620,7 @@ class Navigator:
             acc = self._update("gnss", y, H, r)
             dx = self._last_dx
             self._gnss_prev = (fix.t_s, y - (H @ dx if dx is not None else 0.0))
-        if acc.any():
+        if acc[:2].all():  # GNSS-aided only when the fix was taken whole in the horizontal
             self._t_last_gnss = st.t_s
             if self._mode is FusionMode.DEAD_RECKONING:
                 self._mode = FusionMode.GNSS_AIDED
@@ -749,7 +766,13 @@ class Navigator:
         v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
         if source == "pseudo":
             y, H, r = updates.pseudo_odometer(v_v, Hv, self._odo_scale, self._odo_offset, speed, sigma)
-            self._update("pseudo_odo", y, H, r)
+            held = None
+            if self.cfg.odometer.pseudo_calibrate_only_with_gnss and self._gnss_arriving():
+                # GNSS carries the velocity: calibrate scale/offset only. They are calibrated also
+                # while the gate refuses the fixes for a while (holding them then measured worse
+                # on wid_trial06: bus speed RMSE 0.65 -> 0.77 m/s)
+                held = self._calib_only
+            self._update("pseudo_odo", y, H, r, held=held)
         else:
             y, H, r = updates.wheel_odometer(v_v, Hv, speed, sigma)
             self._update("wheel_odo", y, H, r)
@@ -761,7 +784,7 @@ class Navigator:
         self._omega_corr = np.array((w[0] - bg[0], w[1] - bg[1], w[2] - bg[2]))
         t = st.t_s
         cfg = self.cfg
-        if self._stationary and cfg.zupt.enabled:
+        if self._stationary and cfg.zupt.enabled and not self._contradicted_standstill():
             acc = self._gyro_acc
             acc[0] += w[0]
             acc[1] += w[1]
@@ -773,7 +796,8 @@ class Navigator:
             if t - self._t_last_zupt >= cfg.zupt.interval_s - 1e-9:
                 self._t_last_zupt = t
                 y, H, r = updates.zupt(st.v_n, cfg.zupt.zupt_sigma_mps)
-                self._update("zupt", y, H, r)
+                # zupt.soft_use off: a ZUPT refused again and again is taken for a false standstill
+                self._update("zupt", y, H, r, no_soft=None if cfg.zupt.soft_use else self._all3)
                 st = self._state
                 # ZARU on the mean rate since the last one; its noise includes the samples'
                 # spread (engine vibration at idle is several deg/s per sample on real cars)
@@ -797,18 +821,42 @@ class Navigator:
         if self._mode is FusionMode.GNSS_AIDED and t - self._t_last_gnss > cfg.gnss.timeout_s:
             self._mode = FusionMode.DEAD_RECKONING
 
-    def _update(self, kind: str, y: Array, H: Array, r: Array, no_soft: Array | None = None) -> Array:
+    def _contradicted_standstill(self) -> bool:
+        """The filter's forward speed is clearly above ``zupt.moving_speed_mps``: the detector's
+        standstill is false (counted once per standstill episode)."""
+        thr = self.cfg.zupt.moving_speed_mps
+        if thr <= 0.0 or self._mode not in (FusionMode.GNSS_AIDED, FusionMode.DEAD_RECKONING):
+            self._zupt_vetoed = False
+            return False
+        st = self._state
+        v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        h0 = Hv[0]
+        sd = math.sqrt(max(float(h0 @ self._ekf.P @ h0), 0.0))
+        moving = abs(float(v_v[0])) > thr + 3.0 * sd
+        if moving and not self._zupt_vetoed:
+            self._health.count("standstill_refused_moving")
+        self._zupt_vetoed = moving
+        return moving
+
+    def _update(
+        self, kind: str, y: Array, H: Array, r: Array, no_soft: Array | None = None, held: Array | None = None
+    ) -> Array:
         """Gated update and feedback; returns the accepted-component mask (soft-used ones False).
 
-        ``no_soft`` marks components that must not be soft-used even after a run of rejections.
+        ``no_soft`` marks components that must not be soft-used even after a run of rejections;
+        ``held`` replaces the situation's held-state mask (:meth:`_held`) for this update.
         """
-        held, _ = self._held()
+        if held is None:
+            held, _ = self._held()
         streak = self._streaks.get(kind)
         if streak is None or len(streak) != len(y):
             streak = self._streaks[kind] = np.zeros(len(y), dtype=int)
         soft = streak >= self._soft_after if self._soft_after > 0 else None
         if soft is not None and no_soft is not None:
             soft = soft & ~no_soft
+        if soft is not None and soft.any() and kind in self._inflate_kinds:
+            self._inflate_for(y, H, r, soft, held)
+            soft = None  # the components now fit the gate with their own variance
         dx, nis, acc = self._ekf.update(y, H, r, self._gate, held, soft)
         n_acc = int(acc.sum())
         self._last_dx = dx
@@ -825,6 +873,20 @@ class Navigator:
         if dx is not None:
             self._feedback(dx)
         return acc
+
+    def _inflate_for(self, y: Array, H: Array, r: Array, rows: Array, held: Array | None) -> None:
+        """Lock-out escape: for each of ``rows`` over the gate, grow the velocity variances (only
+        those: attitude, biases and mounting keep theirs) until its NIS is just below the gate."""
+        P = self._ekf.P
+        for i in np.flatnonzero(rows):
+            hv = H[i, 3:6]
+            w = float(hv @ hv)
+            need = y[i] * y[i] / (0.99 * self._gate) - float(H[i] @ P @ H[i]) - r[i]
+            if need > 0.0 and w > 0.0:
+                var = np.zeros(ekf.N)
+                var[3:6] = need / w
+                self._ekf.add_noise(var)
+                self._health.count("gate_inflations")
 
     def _feedback(self, dx: Array) -> None:
         self._state = st = ekf.correct(self._state, dx)

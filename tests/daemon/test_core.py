@@ -86,7 +86,8 @@ def test_speed_frames_at_the_configured_rate_and_close_to_the_truth(tiny_model, 
     st = [f for f in frames if f.name == "status"]
     assert 110 <= len(st) <= 125  # 1 Hz over 117 s (+ one at the start of each time base)
     # GNSS-aided speed of the filter against the truth (the tiny model only matters in the outage)
-    ok = [(ti, s.speed_mps) for ti, s in sp if s.valid and s.gnss_aided and not s.degraded and ti > 20]
+    # every valid frame while the drive has GNSS (its outage is 45-75 s), whatever the flags say
+    ok = [(ti, s.speed_mps) for ti, s in sp if s.valid and ti > 20 and not 45.0 <= ti <= 76.0]
     tt, v = np.array(ok).T
     ref = drive.speed_ref.at(tt)
     err = np.abs(v - ref)[np.isfinite(ref)]
@@ -193,15 +194,19 @@ def test_nan_in_the_imu_is_counted_and_flags_degraded(tiny_model, records):
 def test_five_second_gap_is_bridged_counted_and_flagged(tiny_model, records):
     cfg = demo_cfg(tiny_model)
     gap = [r for r in records if not (r.source == "imu" and 1030.0 < r.t_rx < 1035.0)]
-    core, frames = run(cfg, gap, until_s=45)
+    core, frames = run(cfg, gap, until_s=90)
     assert core.health.get("imu.gaps") == 1
     sp = speeds(frames)
     during = [s for t, s in sp if 1030.3 - 1000 < t < 1034.8 - 1000]
     assert during and all(not s.valid and s.speed_mps is None for s in during)  # 'not available'
     after = [s for t, s in sp if 35.1 < t < 36.5]
     assert after and all(s.degraded for s in after)
+    # until the filter takes GNSS again the speed is flagged, never sent as good while fixes are refused
     later = [s for t, s in sp if 40 < t < 45]
-    assert any(s.valid and not s.degraded for s in later)
+    assert later and all(s.degraded or s.gnss_aided for s in later)
+    # after the demo drive's GNSS outage (45-75 s) it is GNSS-aided and good again
+    back = [s for t, s in sp if 80 < t < 90]
+    assert any(s.valid and not s.degraded and s.gnss_aided for s in back)
     assert core.health.states["imu.stream"] == "streaming"  # silent during the gap, logged once each way
     assert core.health.get("out.speed_not_available") >= 200
 
@@ -286,3 +291,57 @@ def test_esf_meas_speed_for_a_dead_reckoning_receiver(tiny_model, records):
     steady = np.diff(t[t - GPS0 > 10])
     assert np.allclose(steady, 0.1, atol=1e-3)  # a steady 10 Hz, as the receiver wants
     assert all(m.dataType_01 == 11 for m in msgs)
+
+
+class BiasedSpeedometer:
+    """A pseudo-odometer that knows the truth but is deliberately wrong like a poor network:
+    8 % scale error, +0.4 m/s offset and a slow +-0.6 m/s wander (1.4 m/s RMS in all); it reads
+    the time of the sample being processed from the core's navigator."""
+
+    def __init__(self, drive, core_ref):
+        self.drive = drive
+        self.core_ref = core_ref
+
+    def predict(self, window) -> float:
+        st = self.core_ref[0].nav.state
+        if st is None:
+            return 0.0
+        t = st.t_s - GPS0
+        v = float(self.drive.speed_ref.at(np.array([t]))[0])
+        if not math.isfinite(v) or v < 0.05:
+            return 0.0  # standstill is recognised
+        return 1.08 * v + 0.4 + 0.6 * math.sin(2 * math.pi * t / 20.0)
+
+
+def test_gnss_aided_bus_speed_is_not_pulled_by_a_biased_pseudo_odometer(tiny_model, records, drive):
+    """A pseudo-odometer wrong by ~1.4 m/s RMS, given the real one's weight (0.3 m/s): while GNSS
+    is good the bus speed must still be GNSS's. With nav.odometer.pseudo_calibrate_only_with_gnss
+    (the default) the pseudo-odometer only moves its own scale and offset (measured: RMSE 0.06 m/s,
+    mean +0.01 m/s; without the option, once the gate's lock-out escape was in, 0.10 m/s).
+    The zero-velocity flag must not be set while the vehicle moves."""
+    calibrate_only = True
+    cfg = demo_cfg(tiny_model, speed={"pseudo_odo_sd_mps": 0.3},
+                   nav={"odometer": {"pseudo_calibrate_only_with_gnss": calibrate_only}})
+    core_ref = []
+    pseudo = []
+    core = ProcessingCore(cfg, BiasedSpeedometer(drive, core_ref), on_sample=lambda s: s.pseudo and pseudo.append(
+        (s.t_s - GPS0, s.pseudo.speed_filtered_mps)))
+    core_ref.append(core)
+    core, frames = run(cfg, records, core=core)
+    pt, pv = np.array(pseudo).T
+    pseudo_err = pv - drive.speed_ref.at(pt)
+    pseudo_rms = float(np.sqrt(np.nanmean(pseudo_err**2)))
+    sp = speeds(frames)
+    ok = [(ti, s.speed_mps) for ti, s in sp if s.valid and s.gnss_aided and not s.degraded and ti > 20]
+    tt, v = np.array(ok).T
+    ref = drive.speed_ref.at(tt)
+    err = (v - ref)[np.isfinite(ref)]
+    rmse = float(np.sqrt(np.mean(err**2)))
+    print(f"\ncalibrate_only={calibrate_only}: pseudo-odometer error mean {np.nanmean(pseudo_err):+.2f} "
+          f"rms {pseudo_rms:.2f} m/s; GNSS-aided bus speed RMSE {rmse:.3f} m/s, mean {np.mean(err):+.3f}, "
+          f"median |err| {np.median(np.abs(err)):.3f} m/s")
+    assert 0.5 < pseudo_rms < 2.0  # the pseudo-odometer really is off, but not so far that the gate refuses it
+    assert rmse < 0.2 and abs(np.mean(err)) < 0.05 and np.median(np.abs(err)) < 0.1, rmse
+    moving = [s for ti, s in sp if s.valid and drive.speed_ref.at(np.array([ti]))[0] > 1.0]
+    assert len(moving) > 3000
+    assert not any(s.zero_velocity for s in moving)
