@@ -97,7 +97,9 @@ def score_set(scored: list[pipeline.Scored], title: str, filt: str = DEFAULT_FIL
         rc = pipeline.report(s, filt, zv, "clean")
         r["name"] = s.name
         r["against_cleaned_reference"] = {k: rc[k] for k in ("raw", "filtered", "zero_velocity")}
-        log(fmt_block(s.name, r) + f"  | clean raw {rc['raw']['rmse']:.3f} filt {rc['filtered']['rmse']:.3f}")
+        zc = rc["zero_velocity"]
+        log(fmt_block(s.name, r) + f"  | clean raw {rc['raw']['rmse']:.3f} filt {rc['filtered']['rmse']:.3f} "
+            f"ZV P {zc['precision'] * 100:.1f}% R {zc['recall'] * 100:.1f}%")
         if s.name == "overall":
             out["overall"] = r
         else:
@@ -224,13 +226,17 @@ def part_robust(cds, lodo_models, single, degs=(0, 1, 2, 3, 5, 8, 12, 15), roll_
     return out
 
 
-def lag_s(est: np.ndarray, truth: np.ndarray, rate: float = 50.0, max_lag: int = 100) -> float:
-    """Delay of ``est`` behind ``truth`` (s) maximising their correlation (both detrended)."""
-    ok = np.isfinite(est) & np.isfinite(truth)
-    e, t = est[ok] - est[ok].mean(), truth[ok] - truth[ok].mean()
+def lag_s(est: np.ndarray, ref: np.ndarray, rate: float = 50.0, max_lag: int = 100) -> float:
+    """Delay (s) of ``est`` behind ``ref`` maximising the normalised correlation of their
+    changes (first differences smoothed over 0.2 s, so the level offsets do not count)."""
+    ok = np.isfinite(est) & np.isfinite(ref)
+    k10 = np.ones(10) / 10.0
+    e = np.convolve(np.diff(np.where(ok, est, 0.0)), k10, "same")
+    t = np.convolve(np.diff(np.where(ok, ref, 0.0)), k10, "same")
     best, arg = -np.inf, 0
     for k in range(0, max_lag + 1):
-        c = float(np.dot(e[k:], t[: len(t) - k]))
+        a, b = e[k:], t[: len(t) - k]
+        c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-12))
         if c > best:
             best, arg = c, k
     return arg / rate
@@ -245,14 +251,15 @@ def part_filters(scored: list[pipeline.Scored]) -> dict:
     for k in pipeline.FILTERS:
         f = p.filtered[k]
         lags = [lag_s(s.filtered[k], s.truth_clean) for s in scored]
+        lags_raw = [lag_s(s.filtered[k], s.raw) for s in scored]
         z = metrics.zero_velocity_confusion(p.zero[k], p.truth)
         out[k] = {
             "rmse": metrics.rmse(f, p.truth), "mae": metrics.mae(f, p.truth),
             "rmse_clean": metrics.rmse(f, p.truth_clean), "mae_clean": metrics.mae(f, p.truth_clean),
-            "lag_s_median": float(np.median(lags)), "zero_velocity": z,
+            "lag_s_median": float(np.median(lags)), "lag_behind_raw_s_median": float(np.median(lags_raw)), "zero_velocity": z,
         }
         log(f"  {k:<11} rmse {out[k]['rmse']:.3f} mae {out[k]['mae']:.3f} | {out[k]['rmse_clean']:.3f} {out[k]['mae_clean']:.3f}"
-            f"  lag {out[k]['lag_s_median']:.2f} s  ZV P {z['precision'] * 100:.1f}% R {z['recall'] * 100:.1f}%")
+            f"  lag vs reference {out[k]['lag_s_median']:.2f} s, behind raw {out[k]['lag_behind_raw_s_median']:.2f} s  ZV P {z['precision'] * 100:.1f}% R {z['recall'] * 100:.1f}%")
     z = metrics.zero_velocity_confusion(np.concatenate([s.raw < 0.1 for s in scored]), p.truth)
     out["zero_velocity_from_raw"] = z
     log(f"  zero velocity from the raw speed: P {z['precision'] * 100:.1f}% R {z['recall'] * 100:.1f}%")
@@ -295,7 +302,7 @@ def part_filter_grid(out_dir: Path) -> dict:
     return out
 
 
-def gnss_forward_speed(cd: CleanedDrive, drive_path: Path) -> tuple[np.ndarray, np.ndarray, str]:
+def gnss_forward_speed(cd: CleanedDrive, drive_path: Path, source: str = "auto") -> tuple[np.ndarray, np.ndarray, str]:
     """A GNSS label at the 50 Hz instants: (label, good mask, source).
 
     The navigation filter's forward speed when it runs plausibly over the drive; else the RTK
@@ -306,6 +313,8 @@ def gnss_forward_speed(cd: CleanedDrive, drive_path: Path) -> tuple[np.ndarray, 
 
     d = load_drive(drive_path)
     try:
+        if source == "rtk":
+            raise LookupError("RTK velocity asked for")
         from odonetd.speed.dataset import run_navigator
 
         sols = run_navigator(d, cd.compensation.C_bv, every=2)
@@ -316,8 +325,9 @@ def gnss_forward_speed(cd: CleanedDrive, drive_path: Path) -> tuple[np.ndarray, 
         good = np.interp(cd.t_s, ts, aided.astype(float)) > 0.99
         ref = cd.speed_label
         ok = good & np.isfinite(ref)
-        if ok.sum() > 0.5 * len(ref) and np.sqrt(np.mean((lab[ok] - ref[ok]) ** 2)) < 0.3:
-            return lab, good, "navigator forward speed (GNSS-aided)"
+        cover = ok.sum() / len(ref)
+        if ok.sum() > 50 * 60 and np.sqrt(np.mean((lab[ok] - ref[ok]) ** 2)) < 0.3:
+            return lab, good, f"navigator forward speed while GNSS-aided ({cover:.0%} of the drive)"
         log(f"   navigator speed not plausible here (rms vs reference {np.sqrt(np.mean((lab[ok] - ref[ok]) ** 2)):.2f} m/s over {ok.sum()} samples); using the RTK velocity")
     except Exception as exc:  # the navigator is another helper's module: fall back, say why
         log(f"   navigator unavailable ({type(exc).__name__}: {exc}); using the RTK velocity")
@@ -334,9 +344,6 @@ def gnss_forward_speed(cd: CleanedDrive, drive_path: Path) -> tuple[np.ndarray, 
 
 
 def part_adapt(cds, work, cfg, reuse, minutes=(1.0, 2.0, 2.9)):
-    import tempfile
-    import shutil
-
     import odonet_finetune as ft
 
     wid = [n for n in cds if n.startswith("wid")]
@@ -344,10 +351,23 @@ def part_adapt(cds, work, cfg, reuse, minutes=(1.0, 2.0, 2.9)):
     cd = cds[CAR2]
     _, te = tail_range(cd, TEST_TAIL_S)
     before = pipeline.predict_drive(base.predict_batch, cd, t_range=te)
-    lab, good, src = gnss_forward_speed(cd, pipeline.DEFAULT_DRIVES / CAR2)
-    res = {"label_source": src, "test": f"last {TEST_TAIL_S:g} s of {CAR2} against speed_ref", "before": pipeline.report(before, DEFAULT_FILTER, DEFAULT_ZV)}
-    log(f"\nadaptation: WID-only model on the last {TEST_TAIL_S:g} s of {CAR2}: raw {res['before']['raw']['rmse']:.3f} filtered {res['before']['filtered']['rmse']:.3f} m/s (label: {src})")
-    res["after"] = []
+    res = {"test": f"last {TEST_TAIL_S:g} s of {CAR2} against speed_ref", "before": pipeline.report(before, DEFAULT_FILTER, DEFAULT_ZV)}
+    log(f"\nadaptation: WID-only model on the last {TEST_TAIL_S:g} s of {CAR2}: raw {res['before']['raw']['rmse']:.3f} filtered {res['before']['filtered']['rmse']:.3f} m/s")
+    for source in ("auto", "rtk"):
+        lab, good, src = gnss_forward_speed(cd, pipeline.DEFAULT_DRIVES / CAR2, source)
+        key = "navigator" if src.startswith("navigator") else "rtk_projection"
+        if key in res:
+            continue
+        res[key] = _adapt_runs(cd, te, lab, good, src, work, minutes, ft)
+    return res
+
+
+def _adapt_runs(cd, te, lab, good, src, work, minutes, ft):
+    import shutil
+    import tempfile
+
+    out = {"label_source": src, "after": []}
+    log(f"  label: {src}")
     t0 = cd.t_s[0]
     for mins in minutes:
         sel = (cd.t_s < t0 + 60.0 * mins) & (cd.t_s < te[0] - 1.0) & good & np.isfinite(lab)
@@ -355,15 +375,21 @@ def part_adapt(cds, work, cfg, reuse, minutes=(1.0, 2.0, 2.9)):
         tmp = Path(tempfile.mkdtemp(prefix="odonet-adapt-", dir=work))
         for f in ("odonet.onnx", "odonet.pt", "odonet.json"):
             shutil.copy2(work / "models" / "wid-only" / f, tmp / f)
-        r = ft.finetune(Path("(in memory)"), tmp, data=data, log=lambda *a: None, command=f"tools/odonet_eval.py adapt {mins} min")
+        try:
+            r = ft.finetune(Path("(in memory)"), tmp, data=data, log=lambda *a: None, command=f"tools/odonet_eval.py adapt {mins} min")
+        except ValueError as exc:
+            out["after"].append({"minutes": mins, "samples": int(sel.sum()), "written": False, "error": str(exc)})
+            log(f"  {mins:.1f} min of driving ({sel.sum()} labelled samples): {exc}")
+            shutil.rmtree(tmp)
+            continue
         m = OdoNetModel.load(tmp / "odonet.onnx", tmp / "odonet.json", ModelConfig())
         after = pipeline.predict_drive(m.predict_batch, cd, t_range=te)
         rep = pipeline.report(after, DEFAULT_FILTER, DEFAULT_ZV)
-        res["after"].append({"minutes": mins, "samples": int(sel.sum()), "written": r.written, "holdout_old": r.old_rmse, "holdout_new": r.new_rmse, **rep})
-        log(f"  {mins:.1f} min of labels ({sel.sum()} samples): held-back {r.old_rmse:.3f} -> {r.new_rmse:.3f} ({'written' if r.written else 'refused'}); "
+        out["after"].append({"minutes": mins, "samples": int(sel.sum()), "written": r.written, "holdout_old": r.old_rmse, "holdout_new": r.new_rmse, **rep})
+        log(f"  {mins:.1f} min of driving ({sel.sum()} labelled samples): held-back {r.old_rmse:.3f} -> {r.new_rmse:.3f} ({'written' if r.written else 'refused'}); "
             f"test raw {rep['raw']['rmse']:.3f} filtered {rep['filtered']['rmse']:.3f} m/s")
         shutil.rmtree(tmp)
-    return res
+    return out
 
 
 def main(argv=None) -> int:

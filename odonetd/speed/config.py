@@ -55,19 +55,23 @@ class SpeedConfig:
         "filter driven by the forward specific force (no delay)",
     )
     fir_short_order: int = param(24, lo=2, hi=256, doc="order of the fir_short filter")
-    kalman_meas_sd_mps: float = param(0.5, lo=0.01, hi=10.0, unit="m/s", doc="kalman*: std of one raw network speed")
+    kalman_meas_sd_mps: float = param(2.0, lo=0.01, hi=10.0, unit="m/s", doc="kalman*: std of one raw network speed")
     kalman_accel_psd: float = param(
-        0.5, lo=1e-6, hi=100.0, unit="m^2/s^3", doc="kalman: random-walk acceleration power spectral density"
+        0.05, lo=1e-6, hi=100.0, unit="m^2/s^3", doc="kalman: random-walk acceleration power spectral density"
     )
     kalman_imu_accel_sd: float = param(
-        0.3, lo=1e-4, hi=10.0, unit="m/s^2", doc="kalman_imu: white noise on the forward specific force"
+        1.0, lo=1e-4, hi=10.0, unit="m/s^2", doc="kalman_imu: white noise on the forward specific force"
     )
     kalman_imu_bias_psd: float = param(
-        0.01, lo=1e-8, hi=10.0, unit="m^2/s^5", doc="kalman_imu: random walk of (road slope * g + accel bias)"
+        0.001, lo=1e-8, hi=10.0, unit="m^2/s^5", doc="kalman_imu: random walk of (road slope * g + accel bias)"
     )
     zero_velocity_mps: float = param(0.1, lo=0.0, hi=5.0, unit="m/s", doc="speed below this means standstill")
     zero_velocity_source: Literal["raw", "filtered"] = param("filtered", doc="which speed the zero-velocity test uses")
-    pseudo_odo_sd_mps: float = param(0.3, lo=0.01, hi=10.0, unit="m/s", doc="std of the pseudo-odometer measurement")
+    pseudo_odo_sd_mps: float = param(
+        1.0, lo=0.01, hi=10.0, unit="m/s",
+        doc="std of the pseudo-odometer measurement (the paper's 0.3 is not what this model reaches on unseen drives: "
+        "filtered RMSE 0.8-0.9 m/s on WID leave-one-out, models/README.md)",
+    )
     max_gap_s: float = param(
         0.1, lo=0.0, hi=10.0, unit="s", doc="a gap between samples longer than this restarts the window and the filter"
     )

@@ -88,35 +88,42 @@ class PassThrough:
 
 
 class KalmanSpeed:
-    """State (v, a): v' = a, a' = white jerk of PSD ``accel_psd``; measurement v_raw (Groves 3.2)."""
+    """State (v, a): v' = a, a' = white jerk of PSD ``accel_psd``; measurement v_raw (Groves 3.2).
+
+    Written out in scalars (2 x 2 covariance): a few microseconds per sample.
+    """
 
     delay_s = 0.0
 
     def __init__(self, rate_hz: float, meas_sd_mps: float, accel_psd: float) -> None:
-        dt = 1.0 / rate_hz
-        self.F = np.array([[1.0, dt], [0.0, 1.0]])
+        self.dt = dt = 1.0 / rate_hz
         q = accel_psd
-        self.Q = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+        self.q11, self.q12, self.q22 = q * dt**3 / 3.0, q * dt**2 / 2.0, q * dt
         self.R = meas_sd_mps**2
         self.reset()
 
     def reset(self) -> None:
         self.x = None
-        self.P = np.diag([4.0, 1.0])
 
     def step(self, z: float, f_forward: float = 0.0) -> float:
         if self.x is None:
-            self.x = np.array([z, 0.0])
-            self.P = np.diag([self.R, 1.0])
+            self.x = (z, 0.0)
+            self.p11, self.p12, self.p22 = self.R, 0.0, 1.0
             return max(z, 0.0)
-        x = self.F @ self.x
-        P = self.F @ self.P @ self.F.T + self.Q
-        s = P[0, 0] + self.R
-        k = P[:, 0] / s
-        x = x + k * (z - x[0])
-        P = P - np.outer(k, P[0, :])
-        self.x, self.P = x, P
-        return max(float(x[0]), 0.0)
+        dt = self.dt
+        v, a = self.x
+        v += a * dt
+        # P = F P F^T + Q with F = [[1, dt], [0, 1]]
+        p11 = self.p11 + 2.0 * dt * self.p12 + dt * dt * self.p22 + self.q11
+        p12 = self.p12 + dt * self.p22 + self.q12
+        p22 = self.p22 + self.q22
+        s = p11 + self.R
+        k1, k2 = p11 / s, p12 / s
+        r = z - v
+        v, a = v + k1 * r, a + k2 * r
+        self.p11, self.p12, self.p22 = (1.0 - k1) * p11, (1.0 - k1) * p12, p22 - k2 * p12
+        self.x = (v, a)
+        return max(v, 0.0)
 
 
 class KalmanImuSpeed:
@@ -124,35 +131,40 @@ class KalmanImuSpeed:
 
     ``f_x`` is the forward specific force of the compensated sample (m/s^2); ``b`` absorbs
     g * sin(road pitch), the residual accelerometer bias and the pitch mounting error.
+    Written out in scalars (2 x 2 covariance).
     """
 
     delay_s = 0.0
 
     def __init__(self, rate_hz: float, meas_sd_mps: float, accel_sd: float, bias_psd: float) -> None:
         self.dt = dt = 1.0 / rate_hz
-        self.F = np.array([[1.0, -dt], [0.0, 1.0]])
-        self.Q = np.array([[(accel_sd * dt) ** 2, 0.0], [0.0, bias_psd * dt]])
+        self.qv = (accel_sd * dt) ** 2
+        self.qb = bias_psd * dt
         self.R = meas_sd_mps**2
         self.reset()
 
     def reset(self) -> None:
         self.x = None
-        self.P = np.diag([1.0, 1.0])
 
     def step(self, z: float, f_forward: float = 0.0) -> float:
         if self.x is None:
-            self.x = np.array([z, 0.0])
-            self.P = np.diag([self.R, 0.5**2])
+            self.x = (z, 0.0)
+            self.p11, self.p12, self.p22 = self.R, 0.0, 0.5**2
             return max(z, 0.0)
-        x0 = self.x[0] + (f_forward - self.x[1]) * self.dt
-        x = np.array([x0, self.x[1]])
-        P = self.F @ self.P @ self.F.T + self.Q
-        s = P[0, 0] + self.R
-        k = P[:, 0] / s
-        x = x + k * (z - x[0])
-        P = P - np.outer(k, P[0, :])
-        self.x, self.P = x, P
-        return max(float(x[0]), 0.0)
+        dt = self.dt
+        v, b = self.x
+        v += (f_forward - b) * dt
+        # P = F P F^T + Q with F = [[1, -dt], [0, 1]]
+        p11 = self.p11 - 2.0 * dt * self.p12 + dt * dt * self.p22 + self.qv
+        p12 = self.p12 - dt * self.p22
+        p22 = self.p22 + self.qb
+        s = p11 + self.R
+        k1, k2 = p11 / s, p12 / s
+        r = z - v
+        v, b = v + k1 * r, b + k2 * r
+        self.p11, self.p12, self.p22 = (1.0 - k1) * p11, (1.0 - k1) * p12, p22 - k2 * p12
+        self.x = (v, b)
+        return max(v, 0.0)
 
 
 def make_postfilter(cfg: SpeedConfig, rate_hz: float | None = None):

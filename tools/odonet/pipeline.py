@@ -89,9 +89,14 @@ def torch_predictor(model):
     return f
 
 
+def zero_flags(s: Scored, filt: str, zv_from: str, threshold: float = 0.1) -> np.ndarray:
+    """The standstill flag as the daemon raises it: from the raw speed or from the ``filt`` output."""
+    return s.raw < threshold if zv_from == "raw" else s.zero[filt]
+
+
 def report(s: Scored, filt: str, zv_from: str, truth: str = "ref") -> dict:
     t = s.truth if truth == "ref" else s.truth_clean
-    zflag = s.zero[zv_from]
+    zflag = zero_flags(s, filt, zv_from)
     return metrics.speed_report(s.raw, s.filtered[filt], zflag, t)
 
 

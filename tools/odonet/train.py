@@ -59,6 +59,7 @@ class TrainConfig:
     lr: float = 2e-3
     weight_decay: float = 1e-4
     patience: int = 10
+    cosine_lr: bool = True  # anneal the learning rate to lr/20 over the epochs (steadier validation)
     threads: int = 1
     val_block_s: float = 10.0
     val_every: int = 5  # every val_every-th block of each drive is validation (when no val set given)
@@ -216,6 +217,7 @@ def train(
         for p in model.features.parameters():
             p.requires_grad_(False)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr / 20) if cfg.cosine_lr else None
     loss_fn = nn.MSELoss()
     best = (math.inf, -1, None)
     history: list[dict] = []
@@ -240,6 +242,8 @@ def train(
             opt.step()
             tot += float(loss.detach()) * len(sel)
             cnt += len(sel)
+        if sched is not None:
+            sched.step()
         train_rmse = math.sqrt(tot / cnt) * SPEED_SCALE
         if len(vpool):
             vp = predict_pool(model, vpool)
