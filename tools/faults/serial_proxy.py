@@ -17,7 +17,9 @@ chunk read from pair A, in this order:
 - ``dup``: each byte is sent twice with this probability;
 - ``flip``: each byte has one random bit flipped with this probability;
 - ``delay``: with this probability per chunk, the line stalls for ``delay_s`` (bytes queue up
-  in order and come out in a burst, as a USB adapter's latency spike or a busy UART);
+  in order and come out in a burst, as a USB adapter's latency spike or a busy UART); the first
+  chunk after :meth:`set_faults` turns a delay on always stalls, so that a short fault window
+  sees at least one stall whatever the chunking of the writer;
 - ``flood``: each chunk is sent ``flood`` times (``flood_kind="repeat"``: a babbling source
   repeating its frames) or followed by ``flood - 1`` times its length of random bytes
   (``"noise"``), i.e. the byte rate times ``flood``.
@@ -111,6 +113,7 @@ class SerialFaultProxy:
         self._down_s: int | None = None
         self._queue: deque[tuple[float, bytes]] = deque()  # (due time, bytes), in order
         self._stall_until = 0.0
+        self._stall_next = False  # the next chunk stalls (set when a delay fault is switched on)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.replug(count=False)
@@ -151,6 +154,7 @@ class SerialFaultProxy:
 
     def set_faults(self, spec: FaultSpec) -> None:
         with self._lock:
+            self._stall_next = bool(spec.delay) and not self.faults.delay
             self.faults = spec
 
     # -- the source's side -----------------------------------------------------------------------
@@ -207,7 +211,8 @@ class SerialFaultProxy:
                 return
             data = self._mangle(data)
             f = self.faults
-            if f.delay and self.rng.random() < f.delay:
+            if f.delay and (self._stall_next or self.rng.random() < f.delay):
+                self._stall_next = False
                 self.stats.delayed_chunks += 1
                 self._stall_until = max(self._stall_until, now + f.delay_s)
             self._queue.append((max(now, self._stall_until), data))
