@@ -2,7 +2,7 @@
 
     odonetd demo                          # replay a built-in simulated drive to a virtual CAN bus
     odonetd run --config FILE             # the daemon (systemd: Type=notify)
-    odonetd replay LOG [--realtime] [--config FILE] [--out FILE.log | --interface virtual ...]
+    odonetd replay LOG [--realtime] [--config FILE] [--out FILE.log | --interface virtual ...] [--labels DIR]
     odonetd check-config FILE             # prints OK, or the one-line error and exits 1
     odonetd status [--metrics FILE]       # the running daemon's health (its metrics file)
 
@@ -102,6 +102,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             channel=args.channel,
             print_frames=args.print,
             config_dir=Path(args.config).resolve().parent if args.config else None,
+            labels_dir=Path(args.labels) if args.labels else None,
         )
     except (ReplayError, ConfigError, FileNotFoundError) as exc:
         print(_one_line(exc), file=sys.stderr)
@@ -151,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--interface", choices=["socketcan", "virtual"], help="send the frames on this python-can bus")
     p.add_argument("--channel", default=None, help="CAN channel for --interface (default: output.channel)")
     p.add_argument("--print", action="store_true", help="print every decoded speed frame")
+    p.add_argument("--labels", metavar="DIR",
+                   help="also store the labelled samples (GNSS-aided filter speed) in a label store in DIR, "
+                   "for tools/odonet_finetune.py --store DIR")
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
     p.set_defaults(func=cmd_replay)
 

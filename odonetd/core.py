@@ -13,6 +13,8 @@ DEVICE_INFO -> (2) :class:`odonetd.timesync.TimeSync` maps the firmware clock to
 (3) the navigator (:class:`odonetd.nav.navigator.Navigator`) propagates the INS at the IMU rate
 and applies what is due (GNSS, NHC, pseudo-odometer, ZUPT/ZARU, with gating) -> (4) the sample is
 cleaned with the filter's current biases and mounting (:func:`odonetd.speed.cleaning.compensate`)
+-> (4b) with ``speed.label_store`` on, the cleaned sample goes to the label store with the
+filter's forward speed as label while it is GNSS-aided (:meth:`ProcessingCore._offer_label`)
 -> (5) the ring window + OdoNet + post-filter + zero-velocity test
 (:class:`odonetd.speed.pseudo_odometer.PseudoOdometer`) -> (6) the filtered network speed goes
 to the navigator as the pseudo-odometer measurement and the standstill flag as its ZUPT/ZARU
@@ -102,6 +104,12 @@ class SerialOut:
 
 
 Output = OutFrame | SerialOut
+
+
+class LabelSink(Protocol):
+    """Where labelled samples go (:class:`odonetd.speed.labels.LabelStore`)."""
+
+    def add(self, t_s: float, omega_v, f_v, label_mps: float, label_sd_mps: float, good_fix: bool) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -205,11 +213,13 @@ class ProcessingCore:
         saved: PersistedNavState | None = None,
         health: Health | None = None,
         on_sample: Callable[[CoreSample], None] | None = None,
+        labels: LabelSink | None = None,
     ) -> None:
         self.cfg = cfg
         self.model = model
         self.health = health if health is not None else Health(log)
         self.on_sample = on_sample
+        self.labels = labels  # the on-box label store (speed.label_store), or None
         self._saved = saved
         self.output_errors = 0  # set by the daemon (CAN / serial output failures)
         o = cfg.output
@@ -457,6 +467,8 @@ class ProcessingCore:
         if self.pseudo is not None:
             C_bv = self.nav.C_bv
             omega_v, f_v = compensate(omega, f, self._gb, self._ab, C_bv, apply_roll=cfg.speed.apply_mounting_roll)
+            if self.labels is not None:
+                self._offer_label(t, tstate, omega_v, f_v)
             pseudo = self.pseudo.push(t, omega_v, f_v)
             if pseudo is not None:
                 self._last_pseudo = pseudo
@@ -465,6 +477,25 @@ class ProcessingCore:
                                        pseudo.sigma_mps, "pseudo")
                     self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity)
         return self._outputs(t, tstate, pseudo)
+
+    def _offer_label(self, t: float, tstate: str, omega_v: np.ndarray, f_v: np.ndarray) -> None:
+        """Offer the compensated sample (what the network sees) to the label store, labelled with the
+        filter's forward speed at the wheel point; "good" only while that speed is GNSS-aided, time is
+        synchronised, the mounting is known, and no IMU fault or filter/GNSS disagreement is flagged."""
+        sol = self.nav.solution if self.nav_running else None
+        if sol is None or not sol.initialised:
+            self.labels.add(t, omega_v, f_v, math.nan, math.nan, False)
+            return
+        c = self._c
+        good = bool(
+            sol.time_since_gnss_s <= self.cfg.core.gnss_aided_within_s
+            and tstate in GOOD_STATES
+            and sol.mounting_status != "none"
+            and t >= c.fault_until
+            and not c.rate_mismatch
+            and not self._gnss_disagrees(t, sol)
+        )
+        self.labels.add(t, omega_v, f_v, sol.speed_mps, sol.speed_sd_mps, good)
 
     # ------------------------------------------------------------------ outputs
 

@@ -11,6 +11,8 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   loop, so a blocked pipeline stops it and systemd restarts the service;
 - every ``health.metrics_period_s`` the metrics file; every ``recorder.flush_period_s`` the
   recorder's write + fsync (in a worker thread); every ``persistence.save_period_s`` the state file;
+  with ``speed.label_store.enabled``, every second the label store's full chunks (compensated
+  samples + the filter's GNSS-aided speed, for ``tools/odonet_finetune.py``), in a worker thread;
 - start-up: the config is already validated; the model is loaded and verified (a missing or
   mismatched model refuses the start: exit 1, one line); the saved state is loaded (a corrupt
   one is ignored with a message); the CAN output is opened (a missing interface is retried, not
@@ -18,12 +20,13 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   or after ``READY_WAIT_S`` with a STATUS naming the input still missing (the box then runs
   degraded rather than not at all);
 - SIGTERM / SIGINT: ``STOPPING=1``, inputs closed, queued frames flushed, state saved, recorder
-  flushed, metrics written, exit 0. SIGHUP saves the state and rewrites the metrics.
+  and label store flushed, metrics written, exit 0. SIGHUP saves the state and rewrites the metrics.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import os
 import signal
@@ -39,6 +42,7 @@ from odonetd.io.serial_port import SerialInput
 from odonetd.io.ubx_config import valset_rates
 from odonetd.persist import save_state, try_load_state
 from odonetd.recorder import Recorder
+from odonetd.speed.labels import LabelStore
 
 log = logging.getLogger("odonetd")
 
@@ -72,6 +76,7 @@ class Daemon:
         self.output: CanOutput | None = None
         self.esf: SerialInput | None = None
         self.recorder: Recorder | None = None
+        self.labels: LabelStore | None = None  # speed.label_store: samples with GNSS-aided labels
         self.inputs: dict[str, SerialInput] = {}
         self._stop = asyncio.Event()
         self.ready = asyncio.Event()
@@ -99,7 +104,14 @@ class Daemon:
                 self.health.count("persist.load_refused" if "first start" not in why else "persist.first_start")
             else:
                 log.info("saved state loaded from %s", cfg.persistence.state_file)
-        self.core = ProcessingCore(cfg, self._model, saved=saved, health=self.health)
+        ls = cfg.speed.label_store
+        if ls.enabled:
+            try:
+                self.labels = LabelStore(ls, background=True)
+            except OSError as exc:
+                log.warning("label store disabled: %s: %s", ls.directory, exc.strerror)
+                self.health.count("labels.open_failed")
+        self.core = ProcessingCore(cfg, self._model, saved=saved, health=self.health, labels=self.labels)
         self.output = make_can_output(cfg, self.health)
         self.output.open()
         if cfg.recorder.enabled:
@@ -216,6 +228,7 @@ class Daemon:
             recorder=None if self.recorder is None else {
                 "file": str(self.recorder.current), "bytes_written": self.recorder.bytes_written,
                 "write_errors": self.recorder.write_errors},
+            labels=None if self.labels is None else dataclasses.asdict(self.labels.counters),
         )
         return snap
 
@@ -264,6 +277,8 @@ class Daemon:
         tasks.append(asyncio.ensure_future(self._every(cfg.persistence.save_period_s, self.save_state)))
         if self.recorder is not None:
             tasks.append(asyncio.ensure_future(self._every(cfg.recorder.flush_period_s, self.recorder.flush, thread=True)))
+        if self.labels is not None:
+            tasks.append(asyncio.ensure_future(self._every(1.0, self.labels.write_pending, thread=True)))
         ready_task = asyncio.ensure_future(self._announce_ready())
         await self._stop.wait()
         self.notifier.stopping("stopping: saving state")
@@ -279,6 +294,8 @@ class Daemon:
         self.save_state()
         if self.recorder is not None:
             await asyncio.to_thread(self.recorder.close)
+        if self.labels is not None:
+            await asyncio.to_thread(self.labels.flush)
         self.write_metrics()
         self.notifier.close()
         log.info("stopped")

@@ -10,6 +10,7 @@ navigation time, as in the daemon).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from typing import Callable, Iterable
 from odonetd.core import Output, ProcessingCore, SerialOut, load_model
 from odonetd.io.can_output import CandumpLogBackend, CanOutput, OutFrame, PythonCanBackend
 from odonetd.recorder import ReadStats, Record, read_recording
+from odonetd.speed.labels import LabelStore
 
 
 class ReplayError(RuntimeError):
@@ -97,15 +99,21 @@ def replay_to_output(
     channel: str | None = None,
     print_frames: bool = False,
     config_dir: Path | None = None,
+    labels_dir: Path | None = None,
 ) -> str:
-    """``odonetd replay``: returns the one-paragraph summary to print."""
+    """``odonetd replay``: returns the one-paragraph summary to print. ``labels_dir``: harvest the
+    recording's labelled samples into a label store there (as the daemon does with
+    ``speed.label_store``), for ``tools/odonet_finetune.py``."""
     from firmware_protocol import can_frames as cf
 
     try:
         model = load_model(cfg, config_dir)
     except Exception as exc:  # ModelError, ConfigError
         raise ReplayError(str(exc)) from None
-    core = ProcessingCore(cfg, model)
+    store = None
+    if labels_dir is not None:
+        store = LabelStore(dataclasses.replace(cfg.speed.label_store, enabled=True, directory=Path(labels_dir)))
+    core = ProcessingCore(cfg, model, labels=store)
     output: CanOutput | None = None
     if out is not None:
         output = CanOutput(CandumpLogBackend(out, channel or cfg.output.channel), health=core.health, max_age_s=1e9)
@@ -134,10 +142,15 @@ def replay_to_output(
         if output is not None:
             output.flush()
             output.close()
+        if store is not None:
+            store.flush()
     h = core.health
+    labels = "" if store is None else (
+        f"; labels: {store.counters.kept} of {store.counters.offered} samples kept in "
+        f"{store.counters.chunks_written} chunks under {store.dir} (write errors {store.counters.write_errors})")
     return (
         f"replayed {stats.records} records ({stats.bytes} bytes, {stats.span_s:.1f} s of input) in {stats.wall_s:.1f} s: "
         f"{stats.frames} frames ({stats.speed_frames} speed, {h.get('out.speed_valid')} valid, "
         f"{h.get('out.speed_degraded')} degraded); torn {stats.read.torn_tail}, corrupt {stats.read.corrupt}; "
-        f"input errors {core.input_errors()}; time {core.time.state}; nav restarts {core.nav_restarts}"
+        f"input errors {core.input_errors()}; time {core.time.state}; nav restarts {core.nav_restarts}{labels}"
     )

@@ -20,6 +20,7 @@ import json
 import math
 import os
 import re
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -71,8 +72,11 @@ def write_atomic(path: Path, data: bytes) -> None:
 class LabelStore:
     """Append samples with labels; chunks rotate within the disk budget (see module docstring)."""
 
-    def __init__(self, cfg: LabelStoreConfig, rate_hz: float = SAMPLE_RATE_HZ) -> None:
+    def __init__(self, cfg: LabelStoreConfig, rate_hz: float = SAMPLE_RATE_HZ, *, background: bool = False) -> None:
+        """``background``: a full chunk is queued, not written, by :meth:`add`; the owner calls
+        :meth:`write_pending` (from any one thread) and :meth:`flush` at the end."""
         self.cfg = cfg
+        self.background = background
         self.dir = Path(cfg.directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.rate_hz = rate_hz
@@ -84,6 +88,9 @@ class LabelStore:
         self._y = np.empty(self._cap, dtype=np.float32)
         self._sd = np.empty(self._cap, dtype=np.float32)
         self._n = 0
+        # full chunks waiting for :meth:`write_pending` (the daemon writes them in a worker thread,
+        # so the fsync never stalls the processing loop); deque append/popleft are thread-safe
+        self._pending: deque[dict[str, np.ndarray]] = deque()
 
     def add(self, t_s: float, omega_v, f_v, label_mps: float, label_sd_mps: float, good_fix: bool) -> None:
         """Offer one compensated sample; it is kept only with a good fix and a label std within the limit."""
@@ -107,14 +114,36 @@ class LabelStore:
         self._n = i + 1
         c.kept += 1
         if self._n >= self._cap:
-            self.flush()
+            if self.background:
+                self._pending.append(self._take())
+            else:
+                self.flush()
 
-    def flush(self) -> Path | None:
-        """Write the buffered samples as one chunk (then enforce the budget). None when empty or on a write error."""
-        if self._n == 0:
-            return None
+    def _take(self) -> dict[str, np.ndarray]:
+        """The buffered samples as one chunk's arrays (copies); the buffer is empty afterwards."""
         n = self._n
         self._n = 0
+        return {"t_s": self._t[:n].copy(), "x": self._x[:n].astype(self.dtype), "label_mps": self._y[:n].copy(),
+                "label_sd_mps": self._sd[:n].copy()}
+
+    def write_pending(self) -> list[Path]:
+        """Write the chunks queued by :meth:`add` in background mode (the daemon's worker thread)."""
+        written = []
+        while self._pending:
+            path = self._write(self._pending.popleft())
+            if path is not None:
+                written.append(path)
+        return written
+
+    def flush(self) -> Path | None:
+        """Write what is queued and the buffered samples as one chunk (then enforce the budget).
+        Returns the last chunk written; None when empty or on a write error."""
+        last = (self.write_pending() or [None])[-1]
+        if self._n == 0:
+            return last
+        return self._write(self._take())
+
+    def _write(self, arrays: dict[str, np.ndarray]) -> Path | None:
         meta = {
             "format": STORE_FORMAT,
             "channels": list(CHANNELS),
@@ -124,15 +153,8 @@ class LabelStore:
             "label": "navigation filter forward speed (GNSS-aided), m/s",
         }
         buf = io.BytesIO()
-        np.savez(
-            buf,
-            t_s=self._t[:n].copy(),
-            x=self._x[:n].astype(self.dtype),
-            label_mps=self._y[:n].copy(),
-            label_sd_mps=self._sd[:n].copy(),
-            meta=np.array(json.dumps(meta)),
-        )
-        ms = int(round(self._t[0] * 1000.0))
+        np.savez(buf, **arrays, meta=np.array(json.dumps(meta)))
+        ms = int(round(float(arrays["t_s"][0]) * 1000.0))
         path = self.dir / f"labels-{ms:013d}.npz"
         k = 1
         while path.exists():
