@@ -8,6 +8,7 @@ model refuses the start with one line.
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import signal
@@ -19,11 +20,13 @@ import tty
 from pathlib import Path
 
 import can
+import numpy as np
 import yaml
 
 from firmware_protocol import can_frames as cf
 from odonetd.persist import load_state
 from odonetd.recorder import read_recording
+from odonetd.speed.labels import load_store
 
 from conftest import with_model
 
@@ -117,11 +120,12 @@ class NotifyListener:
 def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_model, sim_drive):
     imu_m, imu_name = make_pty()
     gnss_m, gnss_name = make_pty()
-    cfg = daemon_config(tmp_path, tiny_model, imu_name, gnss_name)
+    labels = {"enabled": True, "directory": str(tmp_path / "labels"), "chunk_s": 2.0, "dtype": "float32"}
+    cfg = daemon_config(tmp_path, tiny_model, imu_name, gnss_name, speed={"label_store": labels})
     notify = NotifyListener(tmp_path / "notify.sock")
     env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), WATCHDOG_USEC="1000000")
     sched_file = tmp_path / "sched.pkl"
-    pickle.dump(schedule(sim_drive[1], 14.0), open(sched_file, "wb"))
+    pickle.dump(schedule(sim_drive[1], 22.0), open(sched_file, "wb"))  # the filter is GNSS-aided from ~15 s
     d = subprocess.Popen([sys.executable, "-m", "odonetd", "run", "--config", str(cfg)], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
     try:
@@ -135,6 +139,8 @@ def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_mode
         status = subprocess.run([sys.executable, "-m", "odonetd", "status", "--metrics", str(tmp_path / "metrics.json")],
                                 capture_output=True, text=True, timeout=30)
         assert status.returncode == 0 and "time synced" in status.stdout, status.stdout + status.stderr
+        live_labels = json.loads((tmp_path / "metrics.json").read_text())["labels"]
+        assert live_labels["chunks_written"] >= 1, live_labels  # written while running, in the worker thread
         d.send_signal(signal.SIGTERM)
         out, _ = d.communicate(timeout=20)
     finally:
@@ -147,7 +153,7 @@ def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_mode
     notify.close()
     msgs = [g for _, g in notify.got]
     pings = [t for t, g in notify.got if g == "WATCHDOG=1"]
-    assert len(pings) >= 20  # every 0.5 s over ~15 s
+    assert len(pings) >= 30  # every 0.5 s over ~23 s
     assert max(b - a for a, b in zip(pings, pings[1:])) < 1.0
     assert any("STOPPING=1" in g for g in msgs)
     # state saved on stop
@@ -171,6 +177,17 @@ def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_mode
     assert n > 500
     key = lambda m: (m.timestamp, m.arbitration_id, bytes(m.data))  # noqa: E731
     assert [key(m) for m in live[:n]] == [key(m) for m in replayed[:n]]
+    # the label store: the live daemon's samples are those the replay of its recording harvests
+    live_store = load_store(tmp_path / "labels")
+    assert len(live_store) > 100 and not live_store.skipped_files
+    r = subprocess.run([sys.executable, "-m", "odonetd", "replay", str(tmp_path / "rec"), "--config", str(cfg),
+                        "--labels", str(tmp_path / "labels-replay")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rep_store = load_store(tmp_path / "labels-replay")
+    m = min(len(live_store), len(rep_store)) - 50
+    assert m > 50
+    assert np.array_equal(live_store.t_s[:m], rep_store.t_s[:m])
+    assert np.array_equal(live_store.x[:m], rep_store.x[:m]) and np.array_equal(live_store.label_mps[:m], rep_store.label_mps[:m])
 
 
 def test_daemon_refuses_to_start_without_its_model(tmp_path, tiny_model):
