@@ -1,0 +1,165 @@
+#!/usr/bin/env python3
+"""A box learning a car it was never trained on, through the daemon's own path.
+
+    .venv/bin/python tools/adapt_on_box.py --base out/odonet_eval_c/models/wid-only \\
+        --drive ../shared/data/drives/gnssimu_drive0708a --minutes 1,2,2.9 --test-tail-s 90 [--json]
+
+For each number of minutes M:
+
+1. the first M minutes of the drive (never reaching into the test tail) go, as their firmware and
+   UBX bytes (:func:`odonetd.io.drive_stream.drive_stream`), through the processing core
+   (:class:`odonetd.core.ProcessingCore`, the daemon's) running the base model, with the label
+   store on: the samples the network sees, labelled with the filter's GNSS-aided forward speed,
+   exactly what ``odonetd run`` with ``speed.label_store.enabled`` keeps on the box;
+2. ``tools/odonet_finetune.py``'s :func:`finetune` tunes a copy of the base model on that store,
+   with its safeguards (a held-back part must improve, else the model is left unchanged);
+3. the whole drive goes through the core again with the resulting model, GNSS removed over the
+   test tail (the last ``--test-tail-s`` seconds): the tail's raw and filtered network speed and
+   the speed put on the bus (pseudo-odometer-aided there) are scored against ``speed_ref.csv``.
+
+No reference speed is used for the training. The mounting is the box's installation estimate
+(:func:`odonetd.nav.mounting.estimate_mounting`) from the driving before the tail.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tools"))
+
+from odonetd.config import config_from_mapping  # noqa: E402
+from odonetd.core import CoreSample, ProcessingCore, load_model  # noqa: E402
+from odonetd.data.drive import Drive, load_drive  # noqa: E402
+from odonetd.io.drive_stream import drive_stream  # noqa: E402
+from odonetd.io.replay import replay_records  # noqa: E402
+from odonetd.nav.mounting import estimate_mounting, gnss_velocity  # noqa: E402
+from odonetd.recorder import Record  # noqa: E402
+from odonetd.speed.labels import LabelStore  # noqa: E402
+
+LEVER_ARMS = {"gnssimu_drive0708a": {"gnss_antenna_v_m": [0.0, -0.05, 0.0]}}  # as tests/daemon/test_e2e_drives.py
+FILES = ("odonet.onnx", "odonet.json", "odonet.pt")
+
+
+def box_config(drive: Drive, model_dir: Path, before_s: float, labels_dir: Path | None = None):
+    """The box's config for this car: its installation (mounting from the driving before ``before_s``)."""
+    g, imu = drive.gnss, drive.imu
+    gi, ii = g.t_s < before_s, imu.t_s < before_s
+    v, _ = gnss_velocity(g.t_s[gi], g.llh_rad[gi], g.v_n[gi])
+    est = estimate_mounting(imu.t_s[ii], imu.omega_ib_b[ii], imu.f_ib_b[ii], g.t_s[gi], v, llh_gnss=g.llh_rad[gi])
+    nav = {"imu": {"sample_convention": "average"},
+           "mounting": {"euler_deg": np.degrees(est.euler_bv).tolist(), "status": "coarse"}}
+    if drive.name in LEVER_ARMS:
+        nav["lever_arms"] = LEVER_ARMS[drive.name]
+    speed = {"model": {"onnx_path": str(model_dir / "odonet.onnx"), "card_path": str(model_dir / "odonet.json")}}
+    if labels_dir is not None:
+        speed["label_store"] = {"enabled": True, "directory": str(labels_dir), "dtype": "float32"}
+    return config_from_mapping({"nav": nav, "speed": speed, "output": {"interface": "virtual"}})
+
+
+def run_core(cfg, records, labels: LabelStore | None = None) -> tuple[list[CoreSample], ProcessingCore]:
+    samples: list[CoreSample] = []
+    core = ProcessingCore(cfg, load_model(cfg), labels=labels, on_sample=samples.append)
+    replay_records(core, (Record(r.source, r.t_rx, r.data) for r in records), lambda o: None)
+    return samples, core
+
+
+def harvest(drive: Drive, base: Path, until_s: float, mount_before_s: float, store_dir: Path) -> dict:
+    """Step 1: the first minutes through the core with the label store."""
+    records = drive_stream(drive)
+    rx0 = json.loads(records[0].data)["rx0_s"]
+    cfg = box_config(drive, base, mount_before_s, store_dir)
+    store = LabelStore(cfg.speed.label_store)
+    run_core(cfg, [r for r in records if r.source == "note" or r.t_rx - rx0 < until_s], store)
+    store.flush()
+    return dataclasses.asdict(store.counters)
+
+
+def score_tail(drive: Drive, model_dir: Path, tail_s: float, mount_before_s: float) -> dict:
+    """Step 3: the whole drive through the core, GNSS removed over the tail; tail errors vs speed_ref."""
+    t_end = drive.t_span_s[1]
+    t0_tail = t_end - tail_s
+    records = drive_stream(drive, keep_fix=drive.gnss.t_s < t0_tail)
+    gps0 = json.loads(records[0].data)["gps0_s"]
+    samples, _ = run_core(box_config(drive, model_dir, mount_before_s), records)
+    rows = []
+    for s in samples:
+        td = s.t_s - gps0
+        if td < t0_tail or s.pseudo is None:
+            continue
+        bus = s.solution.speed_mps if s.solution is not None and s.solution.initialised else np.nan
+        rows.append((td, s.pseudo.speed_raw_mps, s.pseudo.speed_filtered_mps, bus))
+    t, raw, filt, bus = np.array(rows).T
+    ref = drive.speed_ref.at(t)
+
+    def err(x):
+        ok = np.isfinite(ref) & np.isfinite(x)
+        e = x[ok] - ref[ok]
+        return {"rmse": round(float(np.sqrt(np.mean(e**2))), 3), "mae": round(float(np.mean(np.abs(e))), 3), "n": int(ok.sum())}
+
+    return {"raw": err(raw), "filtered": err(filt), "bus_no_gnss": err(bus)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", type=Path, required=True, help="folder with the base model (odonet.onnx, .json, .pt)")
+    ap.add_argument("--drive", type=Path, required=True, help="drive folder of the car to learn")
+    ap.add_argument("--minutes", default="1,2,2.9", help="minutes of driving to learn from (comma-separated)")
+    ap.add_argument("--test-tail-s", type=float, default=90.0, help="seconds at the end kept for scoring")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    import odonet_finetune as ft
+
+    drive = load_drive(args.drive)
+    t_tail = drive.t_span_s[1] - args.test_tail_s
+    t_start = drive.t_span_s[0]
+    work = Path(tempfile.mkdtemp(prefix="odonet-box-"))
+    report = {"drive": drive.name, "base": str(args.base), "test": f"last {args.test_tail_s:g} s, GNSS removed there",
+              "before": score_tail(drive, args.base, args.test_tail_s, t_tail - 1.0), "after": []}
+    b = report["before"]
+    print(f"{drive.name}, base {args.base}: tail raw {b['raw']['rmse']:.3f} filtered {b['filtered']['rmse']:.3f} "
+          f"bus (no GNSS) {b['bus_no_gnss']['rmse']:.3f} m/s", file=sys.stderr)
+    try:
+        for mins in (float(x) for x in args.minutes.split(",")):
+            t0 = time.monotonic()
+            until = min(t_start + 60.0 * mins, t_tail - 1.0) - t_start
+            store_dir = work / f"labels-{mins:g}"
+            counters = harvest(drive, args.base, until, t_tail - 1.0, store_dir)
+            model_dir = work / f"model-{mins:g}"
+            model_dir.mkdir()
+            for f in FILES:
+                shutil.copy2(args.base / f, model_dir / f)
+            row = {"minutes": mins, "labels": counters}
+            try:
+                r = ft.finetune(store_dir, model_dir, log=lambda *a: None,
+                                command=f"tools/adapt_on_box.py --minutes {mins:g}")
+                row.update(written=r.written, holdout_old=round(r.old_rmse, 3), holdout_new=round(r.new_rmse, 3))
+            except ValueError as exc:
+                row.update(written=False, error=str(exc))
+            row["score"] = score_tail(drive, model_dir, args.test_tail_s, t_tail - 1.0)
+            row["seconds"] = round(time.monotonic() - t0, 1)
+            report["after"].append(row)
+            s = row["score"]
+            print(f"  {mins:g} min: {counters['kept']} labelled samples, "
+                  f"{'written' if row['written'] else 'unchanged: ' + row.get('error', 'refused by the held-back check')}; "
+                  f"tail raw {s['raw']['rmse']:.3f} filtered {s['filtered']['rmse']:.3f} bus (no GNSS) "
+                  f"{s['bus_no_gnss']['rmse']:.3f} m/s ({row['seconds']:.0f} s)", file=sys.stderr)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    if args.json:
+        print(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
