@@ -7,8 +7,7 @@ window), so tests that judge speed accuracy use the shipped model and skip witho
 
 from __future__ import annotations
 
-import hashlib
-import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,45 +22,15 @@ SHIPPED_CARD = REPO / "models" / "odonet.json"
 
 
 def make_tiny_model(folder: Path) -> tuple[Path, Path]:
-    """speed_scaled = relu(mean over the window of |f_x| + |omega_z|) / 10: an ONNX graph."""
-    onnx = pytest.importorskip("onnx")
-    from onnx import TensorProto, helper
+    """speed_scaled = relu(mean over the window of |f_x| + |omega_z|) / 10: an ONNX graph with its
+    card (the reliability tests' stand-in, :func:`faults.model.standin_model`)."""
+    pytest.importorskip("onnx")
+    tools = str(Path(__file__).resolve().parents[2] / "tools")
+    if tools not in sys.path:
+        sys.path.insert(0, tools)
+    from faults.model import standin_model
 
-    from odonetd.speed.config import ModelConfig
-
-    mc = ModelConfig()
-    sel = helper.make_tensor("sel", TensorProto.FLOAT, [6, 1], [0, 0, 1, 1, 0, 0])
-    scale = helper.make_tensor("scale", TensorProto.FLOAT, [1], [0.1])
-    nodes = [
-        helper.make_node("Abs", [mc.input_name], ["a"]),
-        helper.make_node("ReduceMean", ["a"], ["m"], axes=[1], keepdims=0),  # (N, 6)
-        helper.make_node("MatMul", ["m", "sel"], ["s"]),  # (N, 1)
-        helper.make_node("Mul", ["s", "scale"], ["y0"]),
-        helper.make_node("Relu", ["y0"], [mc.output_name]),
-    ]
-    graph = helper.make_graph(
-        nodes, "tiny",
-        [helper.make_tensor_value_info(mc.input_name, TensorProto.FLOAT, ["N", mc.window, len(mc.channels)])],
-        [helper.make_tensor_value_info(mc.output_name, TensorProto.FLOAT, ["N", 1])],
-        initializer=[sel, scale],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
-    model.ir_version = 8
-    folder.mkdir(parents=True, exist_ok=True)
-    onnx_path = folder / "tiny.onnx"
-    onnx.save(model, str(onnx_path))
-    card = {
-        "format": "odonet-card/1",
-        "name": "tiny-test-model",
-        "sample_rate_hz": mc.sample_rate_hz, "window": mc.window, "channels": list(mc.channels),
-        "units": list(mc.units), "frame": mc.frame, "input_layout": mc.input_layout,
-        "input_name": mc.input_name, "output_name": mc.output_name, "speed_scale": mc.speed_scale,
-        "input_shape": ["N", mc.window, len(mc.channels)],
-        "onnx_sha256": hashlib.sha256(onnx_path.read_bytes()).hexdigest(),
-    }
-    card_path = folder / "tiny.json"
-    card_path.write_text(json.dumps(card))
-    return onnx_path, card_path
+    return standin_model(folder, stem="tiny", name="tiny-test-model")
 
 
 @pytest.fixture(scope="session")

@@ -14,9 +14,9 @@ import json
 from pathlib import Path
 
 
-
-def standin_model(folder: str | Path) -> tuple[Path, Path]:
-    """Write ``standin.onnx`` and ``standin.json`` into ``folder`` (mode 0644); returns both paths."""
+def standin_model(folder: str | Path, stem: str = "standin", name: str = "reliability-standin") -> tuple[Path, Path]:
+    """Write ``<stem>.onnx`` and ``<stem>.json`` (card ``name``) into ``folder`` (mode 0644); returns
+    both paths. Also the ``tiny_model`` of tests/daemon."""
     import onnx
     from onnx import TensorProto, helper
 
@@ -24,7 +24,7 @@ def standin_model(folder: str | Path) -> tuple[Path, Path]:
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    onnx_path, card_path = folder / "standin.onnx", folder / "standin.json"
+    onnx_path, card_path = folder / f"{stem}.onnx", folder / f"{stem}.json"
     if onnx_path.is_file() and card_path.is_file():
         return onnx_path, card_path
     mc = ModelConfig()
@@ -38,7 +38,7 @@ def standin_model(folder: str | Path) -> tuple[Path, Path]:
         helper.make_node("Relu", ["y0"], [mc.output_name]),
     ]
     graph = helper.make_graph(
-        nodes, "standin",
+        nodes, stem,
         [helper.make_tensor_value_info(mc.input_name, TensorProto.FLOAT, ["N", mc.window, len(mc.channels)])],
         [helper.make_tensor_value_info(mc.output_name, TensorProto.FLOAT, ["N", 1])],
         initializer=[sel, scale],
@@ -49,7 +49,7 @@ def standin_model(folder: str | Path) -> tuple[Path, Path]:
     onnx.save(model, str(tmp))
     tmp.replace(onnx_path)
     card = {
-        "format": "odonet-card/1", "name": "reliability-standin",
+        "format": "odonet-card/1", "name": name,
         "sample_rate_hz": mc.sample_rate_hz, "window": mc.window, "channels": list(mc.channels),
         "units": list(mc.units), "frame": mc.frame, "input_layout": mc.input_layout,
         "input_name": mc.input_name, "output_name": mc.output_name, "speed_scale": mc.speed_scale,
