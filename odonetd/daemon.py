@@ -18,7 +18,8 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   one is ignored with a message); the CAN output is opened (a missing interface is retried, not
   fatal); the inputs are opened; ``READY=1`` once the model is loaded and both inputs are open,
   or after ``READY_WAIT_S`` with a STATUS naming the input still missing (the box then runs
-  degraded rather than not at all);
+  degraded rather than not at all); a READY=1 that could not be sent is sent again every
+  ``READY_RETRY_S`` (counted ``notify.ready_failed``);
 - SIGTERM / SIGINT: ``STOPPING=1``, inputs closed, queued frames flushed, state saved, recorder
   and label store flushed, metrics written, exit 0. SIGHUP saves the state and rewrites the metrics.
 """
@@ -47,6 +48,8 @@ from odonetd.speed.labels import LabelStore
 log = logging.getLogger("odonetd")
 
 READY_WAIT_S = 10.0
+READY_RETRY_S = 0.5  # a READY=1 that could not be sent is sent again this often ...
+READY_RETRIES = 60  # ... this many times
 TICK_S = 0.01
 
 
@@ -308,9 +311,22 @@ class Daemon:
             p.cancel()
         missing = [n for n, i in self.inputs.items() if not i.is_open]
         status = "running" if not missing else f"running degraded, waiting for input(s): {', '.join(missing)}"
-        self.notifier.ready(status)
+        sent = self.notifier.ready(status)
         self.ready.set()
         log.info("ready: %s", status)
+        # READY=1 is one datagram: one that could not be sent (the manager's queue full, its socket
+        # not there yet) would leave systemd waiting until TimeoutStartSec kills the service; retry
+        for k in range(READY_RETRIES):
+            if sent or not self.notifier.enabled:
+                return
+            self.health.count("notify.ready_failed")
+            if k == 0:
+                log.warning("READY=1 not sent (%s): retrying every %g s", self.notifier.last_error, READY_RETRY_S)
+            await asyncio.sleep(READY_RETRY_S)
+            sent = self.notifier.ready(status)
+        if not sent and self.notifier.enabled:
+            self.health.count("notify.ready_failed")
+            log.error("READY=1 not sent after %d retries (%s)", READY_RETRIES, self.notifier.last_error)
 
 
 def run_daemon(cfg: Config, config_path: Path | None = None) -> int:

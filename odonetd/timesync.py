@@ -29,6 +29,20 @@ over the last samples) ``+ max(E - t_rx_pvt)`` over recent NAV-PVT (the smallest
 seen), so accurate to the NAV-PVT latency (tens of ms). Before any receiver time, ``unsynced``
 maps to the receive clock itself (seconds of CLOCK_MONOTONIC, not GPS time).
 
+The receiver's time label is judged against the PPS-disciplined firmware clock (states
+``synced`` and ``holdover``): the firmware time of a NAV-PVT's arrival is ``t_rx - min(t_rx -
+t_fw)`` (the latency envelope above), the fit maps it to GPS time ``G``, and the epoch ``E`` the
+receiver claims must be ``G`` less the PVT latency, so within ``LABEL_TOL_S`` (the same 0.5 s the
+pairing of a PPS with its second relies on). A label further off (a receiver stamping its epochs
+whole seconds wrong while its PPS edges and the firmware clock stay where they were) is refused
+and counted (``gnss_label_rejected``): it pairs with no PPS and :meth:`TimeSync.on_gnss_time`
+returns False, so the fix carrying it is not used either. Only labels that stay at one new offset
+(agreeing with each other within ``LABEL_TOL_S``, no consistent label between them) for
+``label_confirm_s`` make the mapping follow the receiver: the fit moves by that offset rounded to
+whole seconds (PPS edges are whole seconds), ``gnss_label_jumps`` is counted and a ``gnss_jump``
+event starts a new epoch. A firmware clock that jumps is not judged here: it is a reset (below) or
+a PPS jump (above), as before.
+
 Any re-basing of the mapping by more than ``max_step_s`` (entering a state, a jump) increments
 ``epoch``: the processing core then restarts the time-dependent parts (the navigation filter)
 from their persisted state. A firmware clock that goes backwards, or forward inconsistently with
@@ -50,6 +64,7 @@ HOLDOVER = "holdover"
 COARSE = "coarse"
 UNSYNCED = "unsynced"
 GOOD_STATES = (SYNCED, HOLDOVER)
+LABEL_TOL_S = 0.5  # a receiver time label further than this from the firmware clock's GPS time is wrong
 
 
 @dataclass(frozen=True)
@@ -72,6 +87,11 @@ class TimeSyncConfig:
         0.5, lo=0.01, hi=60.0, unit="s", doc="firmware time disagreeing with the receive clock by this much is a reset"
     )
     latency_window: int = param(250, lo=1, hi=100000, doc="samples in the receive-latency lower envelope (coarse)")
+    label_confirm_s: float = param(
+        10.0, lo=0.0, hi=3600.0, unit="s",
+        doc="receiver time labels disagreeing with the PPS-disciplined firmware clock are refused (with their "
+        "fixes) until they keep one offset this long; then the mapping follows them",
+    )
     fw_wrap_bits: int = param(64, lo=16, hi=64, doc="width of the firmware microsecond counter (wraps at 2^bits; the v1 link carries u64)")
 
 
@@ -95,7 +115,9 @@ class TimeSync:
         self.counters: dict[str, int] = {
             "pps": 0, "pps_paired": 0, "pps_unpaired": 0, "pps_outliers": 0, "pps_jumps": 0,
             "fw_resets": 0, "fw_wraps": 0, "gnss_time_jumps": 0, "fits_refused": 0,
+            "gnss_label_rejected": 0, "gnss_label_jumps": 0,
         }
+        self._label_jump: tuple[float, float] | None = None  # (offset s, t_rx of its first label)
         self._fw_last_raw: int | None = None
         self._fw_wraps = 0
         self._lat = deque(maxlen=self.cfg.latency_window)  # t_rx - t_fw_s per IMU sample
@@ -161,8 +183,11 @@ class TimeSync:
             self._lat_min = min(self._lat)
 
     # -- the receiver ---------------------------------------------------------------------------
-    def on_gnss_time(self, gps_s: float, t_rx: float) -> None:
-        """A NAV-PVT epoch with valid, fully resolved time."""
+    def on_gnss_time(self, gps_s: float, t_rx: float) -> bool:
+        """A NAV-PVT epoch with valid, fully resolved time. False when its label is refused
+        (inconsistent with the PPS-disciplined firmware clock): the fix carrying it is not to be used."""
+        if not self._label_ok(gps_s, t_rx):
+            return False
         if self._pvt:
             g_last, rx_last = self._pvt[-1]
             if abs((gps_s - g_last) - (t_rx - rx_last)) > 0.5 + 0.01 * abs(t_rx - rx_last):
@@ -177,6 +202,38 @@ class TimeSync:
         if self.state == UNSYNCED and self._lat:
             self.state = COARSE
             self._event("state", "coarse: receiver time through the receive clock (degraded)")
+        return True
+
+    def _label_ok(self, gps_s: float, t_rx: float) -> bool:
+        """Judge a receiver time label against the firmware clock's mapping (module docstring);
+        follow a new offset once it has persisted for ``label_confirm_s``."""
+        if self.state not in GOOD_STATES or self._fit is None or not self._lat:
+            self._label_jump = None
+            return True
+        off = gps_s - self._eval_fit(t_rx - self._lat_min)  # minus the PVT latency when right
+        if abs(off) <= LABEL_TOL_S:
+            self._label_jump = None
+            return True
+        cand = self._label_jump
+        if cand is None or abs(off - cand[0]) > LABEL_TOL_S:
+            self._label_jump = cand = (off, t_rx)
+        if t_rx - cand[1] < self.cfg.label_confirm_s:
+            self.counters["gnss_label_rejected"] += 1
+            return False
+        # the new offset persisted: the receiver's time, not a glitch; the mapping follows it
+        step = float(round(off))
+        self._label_jump = None
+        self.counters["gnss_label_jumps"] += 1
+        shifted = [(f, g + step) for f, g in self._pairs]
+        self._pairs.clear()
+        self._pairs.extend(shifted)
+        self._outliers = []
+        fw0, g0, slope = self._fit
+        self._fit = (fw0, g0 + step, slope)
+        self._pending_pps.clear()
+        self._event("gnss_jump", f"receiver time {step:+.0f} s off the firmware clock for "
+                    f"{t_rx - cand[1]:.1f} s: the mapping follows it")
+        return True
 
     def _rx_to_gps(self) -> float:
         return max(g - rx for g, rx in self._pvt)

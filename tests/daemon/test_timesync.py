@@ -109,17 +109,82 @@ def test_one_bad_pps_second_is_an_outlier_but_a_lasting_jump_is_followed():
     out = run(ts, ev)
     assert ts.counters["pps_outliers"] == 1 and ts.counters["pps_jumps"] == 0
     assert max(abs(m - t) for t, m, _ in out) < 5e-6
-    # the receiver's time moves by one second for good (a GNSS time jump): confirmed and followed
+    # the firmware clock steps 30 ms for good (less than fw_jump_s, so not a reset): the PPS
+    # pairs confirm the jump and the mapping follows it
+    box.fw0_us += 30000
+    out = run(ts, box.events(12.0, 18.0))
+    assert ts.counters["pps_jumps"] == 1 and ts.counters["fw_resets"] == 0
+    assert any(e.kind == "pps_jump" for e in ts.pop_events())
+    assert abs(out[-1][1] - out[-1][0]) < 5e-6
+    assert ts.counters["gnss_label_rejected"] == 0
+
+
+def _shifted_labels(box, t0, t1, shift_s):
+    """The receiver's time labels ``shift_s`` off in [t0, t1) (its PPS edges unchanged)."""
+    return [(rx, k, (a[0] + shift_s,) if k == "pvt" and t0 <= a[0] - GPS0 < t1 else a)
+            for rx, k, a in box.events(t0, t1)]
+
+
+def test_receiver_labels_off_by_seconds_are_refused_and_leave_the_time_base():
+    """A receiver stamping its epochs 2 s late for 6 s (valid, fully resolved) while its PPS and the
+    firmware clock go on: every label refused (on_gnss_time returns False), none paired with a
+    PPS, the mapping and its epoch unchanged."""
+    box = Box()
+    ts = TimeSync()
+    run(ts, box.events(0.0, 10.0))
+    ts.pop_events()
+    epoch = ts.epoch
+    refused = []
+    out = []
+    bad = _shifted_labels(box, 10.0, 16.0, 2.0)
+    n_bad = sum(k == "pvt" for _, k, _ in bad)  # 6 s of 5 Hz labels
+    for rx, kind, args in bad + box.events(16.0, 20.0):
+        if kind == "pvt":
+            refused.append(not ts.on_gnss_time(args[0], rx))
+        else:
+            out += run(ts, [(rx, kind, args)])
+    assert n_bad == 29 and all(refused[:n_bad]) and ts.counters["gnss_label_rejected"] == n_bad
+    assert not any(refused[n_bad:])  # the right labels are taken again at once
+    assert ts.epoch == epoch and ts.state == SYNCED and not ts.pop_events()
+    assert ts.counters["pps_jumps"] == ts.counters["pps_outliers"] == ts.counters["gnss_label_jumps"] == 0
+    assert max(abs(m - t) for t, m, _ in out) < 5e-6
+    # a lone wrong label between right ones: refused too, and it does not start a jump
+    assert not ts.on_gnss_time(GPS0 + 20.2 - 3.0, box.rx_offset + 20.25)
+    assert ts.on_gnss_time(GPS0 + 20.4, box.rx_offset + 20.45)
+
+
+def test_receiver_time_that_keeps_a_new_offset_is_followed_after_label_confirm_s():
+    """Labels 1 s off that persist: refused for ``label_confirm_s``, then the mapping moves by
+    exactly 1 s (a new epoch, a ``gnss_jump`` event) and the PPS pairs agree with it."""
     global GPS0
+    cfg = TimeSyncConfig(label_confirm_s=4.0)
+    box = Box()
+    ts = TimeSync(cfg)
+    run(ts, box.events(0.0, 10.0))
+    ts.pop_events()
+    epoch = ts.epoch
     saved = GPS0
     try:
         GPS0 = saved + 1.0
-        out = run(ts, box.events(12.0, 22.0))
+        out = run(ts, box.events(10.0, 20.0))
     finally:
         GPS0 = saved
-    assert ts.counters["pps_jumps"] == 1
-    assert any(e.kind == "pps_jump" for e in ts.pop_events())
-    assert abs(out[-1][1] - out[-1][0]) < 5e-6
+    ev = ts.pop_events()
+    assert [e.kind for e in ev] == ["gnss_jump"] and ts.epoch == epoch + 1
+    assert ts.counters["gnss_label_jumps"] == 1 and ts.counters["pps_jumps"] == 0
+    assert 19 <= ts.counters["gnss_label_rejected"] <= 21  # 4 s of 5 Hz labels
+    assert ts.state == SYNCED and ts.counters["pps_outliers"] == 0
+    late = [(t, m) for t, m, _ in out if t > saved + 1.0 + 15.0]  # t: the new (receiver's) GPS time
+    assert max(abs(m - t) for t, m in late) < 5e-6
+    # a firmware reset is still one (the label check does not hide it)
+    box.fw0_us = 1000 - int(20.0 * 1e6)
+    GPS0 = saved + 1.0
+    try:
+        run(ts, box.events(20.0, 30.0))
+    finally:
+        GPS0 = saved
+    assert ts.counters["fw_resets"] == 1 and ts.state == SYNCED
+    assert ts.counters["gnss_label_jumps"] == 1
 
 
 def test_32_bit_counter_wrap_is_continuous():

@@ -89,11 +89,15 @@ class NotifyListener:
     def _run(self) -> None:
         while not self._stop:
             try:
-                self.got.append((time.monotonic(), self.sock.recv(4096).decode(errors="replace")))
+                data = self.sock.recv(4096)
             except socket.timeout:
-                pass
+                continue
             except OSError:
                 return
+            # stamped when it came, after recv returns: a stamp taken before the call (as in
+            # ``(time.monotonic(), recv())``) is up to the 50 ms timeout early, so a READY=1 that
+            # came within 50 ms of a fork read as older than the fork and was ignored
+            self.got.append((time.monotonic(), data.decode(errors="replace")))
 
     def wait_for(self, text: str, timeout: float, since: float = 0.0) -> float | None:
         """Monotonic time of the first datagram after ``since`` holding ``text``, or None."""

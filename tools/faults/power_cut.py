@@ -10,7 +10,9 @@ and again. After each kill it checks (and :class:`PowerCutResult` holds):
   and is skipped), and its bytes of each input are exactly a prefix of what was written;
 - how much input was missing: the age at the kill of the oldest byte written but not recorded;
 - the state file loads (or does not exist yet), and the daemon's own start found the previous
-  one loadable (no ``persist.load_refused`` in its metrics).
+  one loadable (no ``persist.load_refused`` in its metrics);
+- READY=1: the time from the fork to the datagram (``ready_latency_s``), whether it came at all
+  within ``READY_WAIT_S`` and whether its STATUS said an input had not opened.
 
 SIGKILL ends the process, not the kernel: data written and not yet fsync'ed survives it. This
 checks the user-space side (flush period, atomic rename, torn records), not the disk.
@@ -45,8 +47,13 @@ class PowerCutResult:
     config: Path | None = None
     rec_dir: Path | None = None
     temp_leftovers: int = 0
-    ready_missing: int = 0  # READY=1 not received although the daemon ran (a lost sd_notify datagram)
+    ready_missing: int = 0  # READY=1 not received within READY_WAIT_S although the daemon ran
+    ready_latency_s: list[float] = field(default_factory=list)  # fork -> READY=1, per cycle that waited for it
+    ready_degraded: int = 0  # READY=1 whose STATUS says an input did not open
     wall_s: float = 0.0
+
+
+READY_WAIT_S = 12.0  # how long a cycle waits for READY=1 (the daemon's own READY_WAIT_S is 10 s)
 
 
 def _recorded(files: list[Path]) -> tuple[dict[str, bytes], ReadStats]:
@@ -84,11 +91,16 @@ def run_power_cuts(workdir: Path, model, records, cycles: int, *, loss_bound_s: 
                 time.sleep(rng.uniform(0.0, 0.3))
                 res.kills_before_ready += notify.wait_for("READY=1", 0, since=t_fork) is None
             else:
-                if notify.wait_for("READY=1", 12, since=t_fork) is None:
+                t_ready = notify.wait_for("READY=1", READY_WAIT_S, since=t_fork)
+                if t_ready is None:
                     if not alive(pid):
                         res.failures.append(f"cycle {cycle}: the daemon died before READY=1")
                         continue
-                    res.ready_missing += 1  # it runs (READY_WAIT_S is 10 s) but the datagram did not come
+                    res.ready_missing += 1  # it runs but the datagram did not come
+                else:
+                    res.ready_latency_s.append(t_ready - t_fork)
+                    res.ready_degraded += any(t >= t_fork and "READY=1" in g and "degraded" in g
+                                              for t, g in list(notify.got))
                 feeder = Feeder(records, {"imu": imu_m, "gnss": gnss_m}, t_offset_s=rng.uniform(0.0, span - 5.0)).start()
                 time.sleep(rng.uniform(0.05, 2.2))
             if not alive(pid):
