@@ -34,9 +34,10 @@ clock jump, PPS arriving after coarse time) it restarts from its own persisted s
 
 Flags of the speed frame:
 
-- ``valid``: the filter is aligned, its speed std is under ``core.invalid_sd_mps`` and the IMU is
-  fresh; before the filter is up (``core.output_before_nav``), the network speed is sent valid and
-  degraded when a mounting is known, since it is then the best speed there is.
+- ``valid``: the filter is aligned, its speed std is under ``core.invalid_sd_mps``, its
+  consistency monitor has not failed (``nav.integrity``) and the IMU is fresh; before the filter
+  is up (``core.output_before_nav``), the network speed is sent valid and degraded when a mounting
+  is known, since it is then the best speed there is.
 - ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
 - ``zero_velocity``: the standstill switch the navigator is using for ZUPT/ZARU (the network's
   zero-velocity test, unless the filter's speed contradicts it: ``nav.zupt.moving_speed_mps``)
@@ -45,7 +46,9 @@ Flags of the speed frame:
   filter knows the vehicle is moving is thus not claimed on the bus.
 - ``degraded``: time not synchronised to PPS (coarse or unsynced), std above
   ``core.degraded_sd_mps``, an IMU fault (status bits, NaN, gap, clock jump) or a filter restart
-  within ``core.fault_hold_s``, or an IMU whose reported rate is not the model's.
+  within ``core.fault_hold_s``, or an IMU whose reported rate is not the model's, or the
+  navigator's consistency monitor finds its innovations persistently outside their covariance
+  (``nav.integrity``; "failed", grossly so, also clears ``valid``).
 - ``latency_ms``: receive-path latency of the IMU sample above its lower envelope (see
   :meth:`odonetd.timesync.TimeSync.rx_latency_s`); the fixed part of the serial latency is not
   observable and is not included.
@@ -360,8 +363,11 @@ class ProcessingCore:
         itow = int(round((fix.t_s % 604800) * 1000))
         rx, time_ok = c.pvt_rx.get(itow, (t_rx, True))
         if time_ok:
-            self.time.on_gnss_time(fix.t_s, rx)
+            label_ok = self.time.on_gnss_time(fix.t_s, rx)
             self._time_events(t_rx)
+            if not label_ok:  # its time disagrees with the PPS-disciplined clock (time.gnss_label_rejected)
+                self.health.count("gnss.fix_time_mismatch")
+                return
         c.last_fix = fix
         if not self.nav_running:
             self.health.count("gnss.fix_before_nav")
@@ -473,8 +479,7 @@ class ProcessingCore:
             if pseudo is not None:
                 self._last_pseudo = pseudo
                 if self.nav_running and self.nav.state is not None:
-                    self.nav.add_speed(pseudo.t_s - pseudo.filter_delay_s, pseudo.speed_filtered_mps,
-                                       pseudo.sigma_mps, "pseudo")
+                    self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo")
                     self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity)
         return self._outputs(t, tstate, pseudo)
 
@@ -530,10 +535,11 @@ class ProcessingCore:
             return cf.SpeedFrame(
                 speed_mps=_clamp(sol.speed_mps, 327.0),
                 speed_sd_mps=sd,
-                valid=bool(sd <= cfg.invalid_sd_mps),
+                valid=bool(sd <= cfg.invalid_sd_mps and sol.integrity != "failed"),
                 zero_velocity=self._standstill(sol),
                 gnss_aided=bool(sol.time_since_gnss_s <= cfg.gnss_aided_within_s),
-                degraded=bool(fault or time_bad or sd > cfg.degraded_sd_mps or self._gnss_disagrees(t, sol)),
+                degraded=bool(fault or time_bad or sd > cfg.degraded_sd_mps or sol.integrity != "ok"
+                              or self._gnss_disagrees(t, sol)),
                 direction_unknown=False,
                 latency_ms=latency,
                 counter=counter,

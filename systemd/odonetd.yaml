@@ -105,6 +105,10 @@ time:
   fw_jump_s: 0.5
   # samples in the receive-latency lower envelope (coarse) [range 1 .. 100000]
   latency_window: 250
+  # receiver time labels disagreeing with the PPS-disciplined firmware clock are refused (with
+  # their fixes) until they keep one offset this long; then the mapping follows them [s; range 0.0
+  # .. 3600.0]
+  label_confirm_s: 10.0
   # width of the firmware microsecond counter (wraps at 2^bits; the v1 link carries u64) [range 16
   # .. 64]
   fw_wrap_bits: 64
@@ -228,6 +232,30 @@ nav:
     # m/s neither pulls the GNSS-aided velocity nor, by that, gets the fixes gated out; without
     # fixes it is applied fully (scale and offset held)
     pseudo_calibrate_only_with_gnss: true
+    # without a usable fix (beyond hold_after_gnss_s), apply the scale and offset learned with
+    # GNSS to the pseudo-odometer ('always'), use the network speed as it is ('never'), or apply
+    # them only while they have predicted the network's error better than no calibration, tested
+    # with the calibration of calibration_check_lag_s earlier ('auto',
+    # odonetd/nav/odo_calibration.py). 'never' is right where the network's errors are segment-
+    # long offsets (the real WID drives: what the states fit before an outage does not hold in it;
+    # issue 6, leave-one-drive-out 60 s outages: 'always' 58 m, 'never' 17.4 m, NHC only 31.4 m;
+    # 'auto' measured the same as 'never' there, it never found the calibration predictive),
+    # 'always' where the error is a stable scale/offset of the car
+    # (tests/speed/test_pseudo_calibration_in_outages.py, where 'auto' applies it; on the demo
+    # drive the outage speed RMSE is 1.38 m/s with 'always', 1.02 with 'auto' and 'never') [one of
+    # auto, always, never]
+    pseudo_calibration_in_outages: auto
+    # 'auto': the calibration is judged by how well the scale/offset of this long ago predict the
+    # error now [s; range 1.0 .. 3600.0]
+    calibration_check_lag_s: 30.0
+    # 'auto': time constant of the two mean squared errors compared [s; range 1.0 .. 36000.0]
+    calibration_check_window_s: 120.0
+    # 'auto': the calibration is used when its mean squared error is below this fraction of the
+    # raw speed's [range 0.0 .. 1.0]
+    calibration_check_ratio: 0.5
+    # 'auto': seconds of comparison needed before the calibration is used [s; range 0.0 ..
+    # 36000.0]
+    calibration_check_min_s: 20.0
   # zero velocity and zero angular rate updates
   zupt:
     # apply ZUPT and ZARU while the vehicle is flagged stationary
@@ -333,6 +361,44 @@ nav:
     min_variance: 1.0e-14
     # check P positive definite (Cholesky) every this many steps [range 1 .. 100000]
     pd_check_every: 50
+  # filter consistency (integrity) monitor
+  integrity:
+    # run the consistency monitor (flags the solution, inflates the covariance)
+    enabled: true
+    # sliding window of the NHC NIS means [s; range 0.2 .. 60.0]
+    window_s: 2.0
+    # a window mean is judged only with at least this many updates [range 1 .. 10000]
+    min_samples: 10
+    # bound on the window mean NIS of the NHC (lateral, vertical) component [range 1.0 ..
+    # 1000000000.0]
+    nhc_nis_max: [50.0, 200.0]
+    # a window mean above this times its bound is a gross failure: speed 'not available' [range
+    # 1.0 .. 1000000.0]
+    gross_factor: 20.0
+    # the alarm clears once the NHC means have been within bounds this long and GNSS has confirmed
+    # the filter (clear_fixes fixes taken whole in the horizontal) in that time [s; range 0.0 ..
+    # 600.0]
+    clear_s: 3.0
+    # fixes taken whole within clear_s needed to clear the alarm [range 0 .. 1000]
+    clear_fixes: 5
+    # on an alarm, inflate the velocity, attitude and gyro bias variances so the filter can take
+    # GNSS again
+    recover: true
+    # while the alarm condition persists the inflation is repeated this often [s; range 0.1 ..
+    # 600.0]
+    recover_every_s: 5.0
+    # while the alarm stands, position and velocity are reset to GNSS after fixes are rejected
+    # this long (instead of gating.gnss_reset_after_s): the filter, not the receiver, is then
+    # known to be off [s; range 0.5 .. 3600.0]
+    reset_after_s: 3.0
+    # velocity std at least this after an inflation [m/s; range 0.0 .. 100.0]
+    inflate_velocity_sd_mps: 0.5
+    # roll/pitch std at least this after an inflation [deg; range 0.0 .. 90.0]
+    inflate_level_sd_deg: 1.0
+    # heading std at least this after an inflation [deg; range 0.0 .. 180.0]
+    inflate_heading_sd_deg: 5.0
+    # gyro bias std at least this after an inflation [deg/s; range 0.0 .. 10.0]
+    inflate_gyro_bias_sd_deg_per_s: 0.3
 # OdoNet pseudo-odometer
 speed:
   # the network and its contract
@@ -382,10 +448,20 @@ speed:
   zero_velocity_mps: 0.1
   # which speed the zero-velocity test uses [one of raw, filtered]
   zero_velocity_source: filtered
-  # std of the pseudo-odometer measurement (the paper's 0.3 is not what this model reaches on
-  # unseen drives: filtered RMSE 0.8-0.9 m/s on WID leave-one-out, models/README.md) [m/s; range
-  # 0.01 .. 10.0]
-  pseudo_odo_sd_mps: 1.0
+  # std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white
+  # noise; the paper's 0.3 is not what this model reaches on unseen drives: filtered RMSE 0.8 m/s,
+  # correlated over 4-10 s, so a white-noise std of a few times that). Issue 6, 60 s outages,
+  # leave-one-drive-out models, without the scale/offset in the outage
+  # (nav.odometer.pseudo_calibration_in_outages never, or auto, which measured the same): RMS 0.5
+  # -> 44.9 m, 1 -> 19.6, 2 -> 17.4, 3 -> 16.7, 4 -> 16.4, 6 -> 16.8, 8 -> 17.8, 20 -> 23.7 (NHC
+  # only 31.4); above 2 the all-GNSS bus speed gets worse where fixes drop out (wid_trial06 0.57
+  # -> 0.59 m/s) [m/s; range 0.01 .. 100.0]
+  pseudo_odo_sd_mps: 2.0
+  # the navigator's pseudo-odometer measurement: the post-filtered speed (filtered) or the
+  # network's raw output (raw; the navigator's own strapdown then does what kalman_imu does, and
+  # the accelerometer is not counted twice). The standstill flag and the CAN frames use the post-
+  # filtered speed either way [one of filtered, raw]
+  pseudo_odo_input: filtered
   # a gap between samples longer than this restarts the window and the filter [s; range 0.0 ..
   # 10.0]
   max_gap_s: 0.1

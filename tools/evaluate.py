@@ -4,6 +4,7 @@
     python tools/evaluate.py speed DRIVE_DIR... [--model models/odonet.onnx] [--json] [--plots DIR]
     python tools/evaluate.py outages DRIVE_DIR... --outage-s 60 --period-s 180 --offsets-s 60,120,180
                                                   [--model ...] [--json] [--plots DIR]
+    ... [--model-per-drive DIR [--model-prefix lodo-]]   (either command)
 
 ``speed``: the network's raw and filtered speed and the speed put on CAN (all GNSS used) against
 the drive's reference speed: RMSE, MAE, the paper's speed bins, zero-velocity confusion.
@@ -11,6 +12,12 @@ the drive's reference speed: RMSE, MAE, the paper's speed bins, zero-velocity co
 fix (one sequence per offset), three aiding modes (nhc, pseudo_odo, ref_odo); the maximum
 horizontal error at the antenna per outage, its RMS over outages, the share of the distance, the
 bus speed error in the outages and the reduction against NHC only.
+
+``--model-per-drive DIR``: on a drive named NAME use ``DIR/<prefix>NAME/odonet.onnx`` (card beside
+it) where that file exists, e.g. a leave-one-drive-out model that never saw the drive; the other
+drives use ``--model`` (said on stderr and in the output: ``models`` in the JSON, one line in the
+table). ``outages --diagnose``: per outage, the network's speed error, the odometer scale/offset
+entering it and the bus speed error (:mod:`odonetd.evaluation.diagnosis`).
 
 A DRIVE_DIR is a drive folder (imu.csv, gnss.csv, speed_ref.csv, meta.yaml) or a folder of them.
 Progress goes to stderr; the result (a table, or one JSON object with --json) to stdout.
@@ -121,14 +128,43 @@ def _model_path(args: argparse.Namespace) -> Path:
     return p
 
 
+def _per_drive(args: argparse.Namespace, drives: list[Drive], load: bool = True) -> tuple[dict | None, dict | None]:
+    """(drive name -> model path, the ``models`` block of the output) for --model-per-drive; (None,
+    None) without it. Every model that will be used is loaded now (refused before minutes of work)."""
+    from odonetd.evaluation.runner import load_model_for, per_drive_models
+
+    if not args.model_per_drive:
+        if load:
+            load_model_for(_model_path(args))
+        return None, None
+    chosen = per_drive_models([d.name for d in drives], Path(args.model_per_drive), _model_path(args), args.model_prefix)
+    block = {}
+    for name, (path, source) in chosen.items():
+        if load:
+            load_model_for(path)
+        block[name] = {"path": str(path), "source": source}
+        _progress(f"{name}: model {path} ({'per-drive' if source == 'per-drive' else 'default: no ' + args.model_prefix + name + ' in ' + args.model_per_drive})")
+    return {n: p for n, (p, _) in chosen.items()}, {"per_drive_dir": args.model_per_drive, "prefix": args.model_prefix,
+                                                    "default": str(_model_path(args)), "drives": block}  # fmt: skip
+
+
+def _models_line(models: dict) -> str:
+    per = sorted(n for n, m in models["drives"].items() if m["source"] == "per-drive")
+    dflt = sorted(n for n, m in models["drives"].items() if m["source"] != "per-drive")
+    return (f"models: per-drive ({models['per_drive_dir']}/{models['prefix']}NAME) on {', '.join(per) or 'none'}; "
+            f"default {models['default']} on {', '.join(dflt) or 'none'}")  # fmt: skip
+
+
 def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
     from odonetd.evaluation.experiments import speed_experiment
-    from odonetd.evaluation.runner import load_model_for
 
     t0 = time.perf_counter()
-    load_model_for(_model_path(args))  # refuse a bad model before minutes of work
-    res = speed_experiment(drives, model_path=_model_path(args), progress=_progress, overrides=_overrides(args))
+    model_for, models = _per_drive(args, drives)  # refuse a bad model before minutes of work
+    res = speed_experiment(drives, model_path=_model_path(args), progress=_progress, overrides=_overrides(args),
+                           model_for=model_for)  # fmt: skip
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
+    if models is not None:
+        res.doc["models"] = models
     if args.plots:
         from odonetd.evaluation.plots import speed_figures
 
@@ -140,25 +176,32 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
         from odonetd.evaluation.tables import speed_table
 
         print(speed_table(res.doc))
+        if models is not None:
+            print(_models_line(models))
     _progress(f"speed evaluation of {len(drives)} drive(s) took {time.perf_counter() - t0:.1f} s")
     return 0
 
 
 def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
     from odonetd.evaluation.experiments import outage_experiment
-    from odonetd.evaluation.runner import load_model_for
-
     from odonetd.evaluation.runner import MODES
 
     t0 = time.perf_counter()
     modes = args.modes or MODES
-    if "pseudo_odo" in modes:
-        load_model_for(_model_path(args))  # refuse a bad model before minutes of work
+    model_for, models = _per_drive(args, drives, load="pseudo_odo" in modes)  # refuse a bad model now
     res = outage_experiment(
         drives, args.outage_s, args.period_s, args.offsets_s, model_path=_model_path(args), modes=modes, progress=_progress,
-        overrides=_overrides(args),
+        overrides=_overrides(args), model_for=model_for,
     )
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
+    if models is not None:
+        res.doc["models"] = models
+    diag = None
+    if args.diagnose and "pseudo_odo" in modes:
+        from odonetd.evaluation.diagnosis import outage_diagnosis
+
+        diag = outage_diagnosis(res, drives, "pseudo_odo")
+        res.doc["diagnosis"] = diag
     if args.plots:
         from odonetd.evaluation.plots import outage_figures
 
@@ -170,6 +213,14 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
         from odonetd.evaluation.tables import outage_table
 
         print(outage_table(res.doc))
+        if models is not None:
+            print(_models_line(models))
+        if diag is not None:
+            from odonetd.evaluation.diagnosis import diagnosis_table
+
+            print("\npseudo_odo per outage: network / calibrated-network / bus speed error (bias m/s, integral m), "
+                  "odometer scale/offset entering, standstill s (false: reference > 0.3 m/s)")
+            print(diagnosis_table(diag))
     _progress(f"outage evaluation of {len(drives)} drive(s) took {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -181,6 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("drives", nargs="+", metavar="DRIVE_DIR", help="drive folder(s), or a folder of drive folders")
         p.add_argument("--model", default=str(DEFAULT_MODEL), help=f"OdoNet ONNX file (default {DEFAULT_MODEL}; its card beside it)")
+        p.add_argument("--model-per-drive", metavar="DIR", help="on drive NAME use DIR/<prefix>NAME/odonet.onnx where it "
+                       "exists (e.g. leave-one-drive-out models), --model elsewhere")  # fmt: skip
+        p.add_argument("--model-prefix", default="lodo-", help="folder name prefix for --model-per-drive (default lodo-)")
         p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
         p.add_argument("--plots", metavar="DIR", help="also write PNG figures into DIR")
         p.add_argument("--verbose", action="store_true", help="also show the core's log lines (state changes)")
@@ -197,6 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offsets-s", type=_offsets, default=[60.0, 120.0, 180.0],
                    help="first outage start after the first fix, one sequence per offset (default 60,120,180)")  # fmt: skip
     p.add_argument("--modes", type=_modes, default=None, help="aiding modes to run (default nhc,pseudo_odo,ref_odo)")
+    p.add_argument("--diagnose", action="store_true", help="also the pseudo_odo per-outage speed errors and odometer "
+                   "states (odonetd.evaluation.diagnosis; JSON key diagnosis)")  # fmt: skip
     p.set_defaults(func=cmd_outages)
     return ap
 

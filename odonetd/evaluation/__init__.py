@@ -7,6 +7,8 @@
   (drive -> recording bytes -> :class:`odonetd.core.ProcessingCore`) in one aiding mode and
   returns what the core estimated, sample by sample.
 - :mod:`odonetd.evaluation.experiments`: the speed and outage experiments (the issue's JSON).
+- :mod:`odonetd.evaluation.diagnosis`: per outage, the network's speed error, the pseudo-odometer
+  scale/offset entering it and the bus speed error (why an aiding mode does or does not help).
 - :mod:`odonetd.evaluation.tables` / :mod:`odonetd.evaluation.plots`: readable tables and PNG
   figures (matplotlib is imported by ``plots`` only).
 

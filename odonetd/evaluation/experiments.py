@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -31,6 +31,12 @@ RunFn = Callable[..., RunTrace]
 
 def _quiet(_: str) -> None:
     pass
+
+
+def _model_of(drive: Drive, model_path: Path | None, model_for: Mapping[str, Path] | None) -> Path | None:
+    if model_for and drive.name in model_for:
+        return Path(model_for[drive.name])
+    return model_path
 
 
 # ------------------------------------------------------------------------------------- speed
@@ -108,19 +114,26 @@ def speed_experiment(
     progress: ProgressFn = _quiet,
     run: RunFn = run_drive,
     overrides: dict | None = None,
+    model_for: Mapping[str, Path] | None = None,
 ) -> SpeedResult:
-    """The speed evaluation of issue 6 (all GNSS used, the daemon as shipped: ``pseudo_odo``)."""
+    """The speed evaluation of issue 6 (all GNSS used, the daemon as shipped: ``pseudo_odo``).
+
+    ``model_for``: drive name -> model to use on that drive instead of ``model_path`` (e.g. a
+    leave-one-drive-out model); the model each drive used is in its entry as ``model``.
+    """
     out: list[dict[str, Any]] = []
     series: list[SpeedSeries] = []
     t_all = time.perf_counter()
     for i, drive in enumerate(drives, start=1):
         t0 = time.perf_counter()
         progress(f"[{i}/{len(drives)}] {drive.name}: replaying {drive.imu.t_s[-1] - drive.imu.t_s[0]:.0f} s through the core")
-        trace = run(drive, "pseudo_odo", keep_fix=None, model_path=model_path, overrides=overrides)
+        mp = _model_of(drive, model_path, model_for)
+        trace = run(drive, "pseudo_odo", keep_fix=None, model_path=mp, overrides=overrides)
         s = speed_series(drive, trace)
         series.append(s)
         out.append({"name": drive.name, **speed_block(s), "filter_delay_s": trace.filter_delay_s,
-                    "core_s": trace.wall_s, "installation": trace.installation})  # fmt: skip
+                    "core_s": trace.wall_s, "installation": trace.installation,
+                    "model": None if mp is None else str(mp)})  # fmt: skip
         progress(f"[{i}/{len(drives)}] {drive.name}: done in {time.perf_counter() - t0:.1f} s")
     doc = {"drives": out, "overall": speed_block(series), "runtime_s": time.perf_counter() - t_all}
     return SpeedResult(doc, series)
@@ -180,8 +193,13 @@ def outage_experiment(
     progress: ProgressFn = _quiet,
     run: RunFn = run_drive,
     overrides: dict | None = None,
+    model_for: Mapping[str, Path] | None = None,
 ) -> OutageResult:
-    """The outage evaluation of issue 6 (see :mod:`odonetd.evaluation.metrics` for the metric)."""
+    """The outage evaluation of issue 6 (see :mod:`odonetd.evaluation.metrics` for the metric).
+
+    ``model_for``: drive name -> model for the ``pseudo_odo`` runs on that drive instead of
+    ``model_path``; each drive's entry in ``drives`` names the model it used (``model``).
+    """
     rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     runs: list[OutageRun] = []
     truth: dict[str, tuple[Array, Array]] = {}
@@ -207,12 +225,14 @@ def outage_experiment(
         for mode in modes:
             k += 1
             t0 = time.perf_counter()
-            trace = run(drive, mode, keep_fix=keep, model_path=model_path, overrides=overrides)
+            trace = run(drive, mode, keep_fix=keep, model_path=_model_of(drive, model_path, model_for), overrides=overrides)
             t_est, ned_est = antenna_track(trace, origin)
             err = metrics.horizontal_errors(t_est, ned_est, t_fix, ned_truth)
             runs.append(OutageRun(drive.name, seq, mode, outs, t_fix, err, ned_est, t_est, trace))
             drive_info.setdefault(drive.name, {"name": drive.name, "first_fix_s": first_fix, "end_s": drive.t_span_s[1],
                                                "installation": trace.installation})  # fmt: skip
+            if mode == "pseudo_odo":
+                drive_info[drive.name]["model"] = str(_model_of(drive, model_path, model_for))
             for o in outs:
                 row = metrics.outage_row(
                     drive.name, o, t_fix, err, drive.speed_ref.t_s, drive.speed_ref.speed_mps, trace.t_bus_s, trace.bus_speed_mps

@@ -85,6 +85,12 @@ class RunTrace:
     samples: int = 0  # IMU samples fed
     counters: dict = field(default_factory=dict)
     installation: dict = field(default_factory=dict)
+    # per IMU sample, the filter's forward speed and pseudo-odometer calibration (nan without a solution)
+    speed_mps: Array = field(default_factory=lambda: np.zeros(0))
+    odo_scale: Array = field(default_factory=lambda: np.zeros(0))
+    odo_offset_mps: Array = field(default_factory=lambda: np.zeros(0))
+    stationary: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))  # the ZUPT switch in use
+    model_path: str | None = None  # the model this run used (pseudo_odo), as given
 
 
 ProgressFn = Callable[[str], None]
@@ -230,6 +236,22 @@ def load_model_for(model_path: Path):
     return _MODEL_CACHE[key]
 
 
+def per_drive_models(
+    names: list[str] | tuple[str, ...], directory: Path, default: Path, prefix: str = "lodo-"
+) -> dict[str, tuple[Path, str]]:
+    """Per drive name: (model, source) with ``directory/<prefix><name>/odonet.onnx`` where that file
+    exists (source ``"per-drive"``: e.g. a leave-one-drive-out model that never saw the drive), else
+    ``default`` (source ``"default"``). ``InputRefused`` when ``directory`` is not a folder."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise InputRefused(f"--model-per-drive {directory}: is not a directory")
+    out: dict[str, tuple[Path, str]] = {}
+    for name in names:
+        p = directory / f"{prefix}{name}" / "odonet.onnx"
+        out[name] = (p, "per-drive") if p.is_file() else (Path(default), "default")
+    return out
+
+
 # ---------------------------------------------------------------------------------- replay
 
 
@@ -318,6 +340,7 @@ def run_drive(
     llh: list[Array] = []
     C_bn: list[Array] = []
     C_bv: list[Array] = []
+    odo: list[tuple[float, float, float, float]] = []  # (speed, scale, offset, stationary)
     net: list[tuple[float, float, float, bool]] = []
     delay = [0.0]
     nan3 = np.full(3, np.nan)
@@ -333,9 +356,11 @@ def run_drive(
         if sol is not None and sol.initialised:
             llh.append(sol.llh)
             C_bn.append(sol.C_bn)
+            odo.append((sol.speed_mps, sol.odo_scale, sol.odo_offset_mps, float(sol.stationary)))
         else:
             llh.append(nan3)
             C_bn.append(nan33)
+            odo.append((math.nan, math.nan, math.nan, 0.0))
         C_bv.append(s.C_bv)
         p = s.pseudo
         if p is not None:
@@ -369,6 +394,7 @@ def run_drive(
     wall = time.perf_counter() - t0
     n = len(ts)
     netarr = np.array(net, dtype=float).reshape(-1, 4)
+    odoarr = np.array(odo, dtype=float).reshape(-1, 4)
     snap = core.snapshot()
     return RunTrace(
         drive=drive.name,
@@ -389,4 +415,9 @@ def run_drive(
         samples=n,
         counters=dict(snap.get("counters", {})),
         installation=inst.describe(),
+        speed_mps=odoarr[:, 0],
+        odo_scale=odoarr[:, 1],
+        odo_offset_mps=odoarr[:, 2],
+        stationary=odoarr[:, 3] > 0.5,
+        model_path=str(model_path) if use_model else None,
     )

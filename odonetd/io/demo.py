@@ -28,11 +28,11 @@ from odonetd.io.can_output import CanOutput, OutFrame, PythonCanBackend
 from odonetd.io.replay import replay_records
 from odonetd.recorder import read_recording
 
-DEMO_VERSION = "v2"
+DEMO_VERSION = "v3"
 MOUNTING_DEG = (0.0, 1.5, 2.0)  # roll, pitch, yaw of the IMU in the vehicle (known to the box: "fine")
 IMU_FROM_AXLE_V = (1.2, 0.0, -0.8)
 ANTENNA_FROM_IMU_V = (0.3, -0.05, -0.6)
-OUTAGE_S = (45.0, 75.0)
+OUTAGE_S = (75.0, 105.0)
 
 
 def demo_scenario():

@@ -128,6 +128,33 @@ class OdometerConfig:
         "pulls the GNSS-aided velocity nor, by that, gets the fixes gated out; without fixes it is applied "
         "fully (scale and offset held)",
     )
+    pseudo_calibration_in_outages: Literal["auto", "always", "never"] = param(
+        "auto",
+        doc="without a usable fix (beyond hold_after_gnss_s), apply the scale and offset learned with GNSS to the "
+        "pseudo-odometer ('always'), use the network speed as it is ('never'), or apply them only while they "
+        "have predicted the network's error better than no calibration, tested with the calibration of "
+        "calibration_check_lag_s earlier ('auto', odonetd/nav/odo_calibration.py). 'never' is right where the "
+        "network's errors are segment-long offsets (the real WID drives: what the states fit before an outage "
+        "does not hold in it; issue 6, leave-one-drive-out 60 s outages: 'always' 58 m, 'never' 17.4 m, NHC "
+        "only 31.4 m; 'auto' measured the same as 'never' there, it never found the calibration predictive), "
+        "'always' where the error is a stable scale/offset of the car (tests/speed/"
+        "test_pseudo_calibration_in_outages.py, where 'auto' applies it; on the demo drive the outage speed "
+        "RMSE is 1.38 m/s with 'always', 1.02 with 'auto' and 'never')",
+    )
+    calibration_check_lag_s: float = param(
+        30.0, lo=1.0, hi=3600.0, unit="s",
+        doc="'auto': the calibration is judged by how well the scale/offset of this long ago predict the error now",
+    )
+    calibration_check_window_s: float = param(
+        120.0, lo=1.0, hi=36000.0, unit="s", doc="'auto': time constant of the two mean squared errors compared"
+    )
+    calibration_check_ratio: float = param(
+        0.5, lo=0.0, hi=1.0,
+        doc="'auto': the calibration is used when its mean squared error is below this fraction of the raw speed's",
+    )
+    calibration_check_min_s: float = param(
+        20.0, lo=0.0, hi=36000.0, unit="s", doc="'auto': seconds of comparison needed before the calibration is used"
+    )
 
 
 @dataclass(frozen=True)
@@ -262,6 +289,53 @@ class CovarianceConfig:
 
 
 @dataclass(frozen=True)
+class IntegrityConfig:
+    """Filter consistency monitor (:mod:`odonetd.nav.integrity`; Groves 2013, 17.3-17.4): the
+    normalised innovation squared (NIS, y^2/S before the update) of each NHC component is averaged
+    over a sliding window; a consistent filter keeps it near 1 (chi-square 1 dof), so a mean far
+    above its bound means the covariance no longer covers the real error (an IMU fault the gating
+    only partly sees). The bounds are far above the chi-square 99.9 % bound of the window mean
+    (about 2) because real NHC violations (slip, suspension, a road grade against a mounting pitch
+    error) are correlated in time: the real drives reach window means of 26 (lateral) and 71
+    (vertical, wid_trial07); a 0.5 deg/s gyro bias step reaches 110-190 lateral, a stuck gyro
+    axis 10^4. The vertical bound is higher: suspension and grade make that component the
+    least reliable (Groves 2013, 16.4.4)."""
+
+    enabled: bool = param(True, doc="run the consistency monitor (flags the solution, inflates the covariance)")
+    window_s: float = param(2.0, lo=0.2, hi=60.0, unit="s", doc="sliding window of the NHC NIS means")
+    min_samples: int = param(10, lo=1, hi=10000, doc="a window mean is judged only with at least this many updates")
+    nhc_nis_max: tuple[float, float] = param(
+        (50.0, 200.0), lo=1.0, hi=1e9, doc="bound on the window mean NIS of the NHC (lateral, vertical) component"
+    )
+    gross_factor: float = param(
+        20.0, lo=1.0, hi=1e6, doc="a window mean above this times its bound is a gross failure: speed 'not available'"
+    )
+    clear_s: float = param(
+        3.0, lo=0.0, hi=600.0, unit="s",
+        doc="the alarm clears once the NHC means have been within bounds this long and GNSS has "
+        "confirmed the filter (clear_fixes fixes taken whole in the horizontal) in that time",
+    )
+    clear_fixes: int = param(5, lo=0, hi=1000, doc="fixes taken whole within clear_s needed to clear the alarm")
+    recover: bool = param(
+        True, doc="on an alarm, inflate the velocity, attitude and gyro bias variances so the filter can take GNSS again"
+    )
+    recover_every_s: float = param(
+        5.0, lo=0.1, hi=600.0, unit="s", doc="while the alarm condition persists the inflation is repeated this often"
+    )
+    reset_after_s: float = param(
+        3.0, lo=0.5, hi=3600.0, unit="s",
+        doc="while the alarm stands, position and velocity are reset to GNSS after fixes are rejected this long "
+        "(instead of gating.gnss_reset_after_s): the filter, not the receiver, is then known to be off",
+    )
+    inflate_velocity_sd_mps: float = param(0.5, lo=0.0, hi=100.0, unit="m/s", doc="velocity std at least this after an inflation")
+    inflate_level_sd_deg: float = param(1.0, lo=0.0, hi=90.0, unit="deg", doc="roll/pitch std at least this after an inflation")
+    inflate_heading_sd_deg: float = param(5.0, lo=0.0, hi=180.0, unit="deg", doc="heading std at least this after an inflation")
+    inflate_gyro_bias_sd_deg_per_s: float = param(
+        0.3, lo=0.0, hi=10.0, unit="deg/s", doc="gyro bias std at least this after an inflation"
+    )
+
+
+@dataclass(frozen=True)
 class NavConfig:
     """Root of the navigation core's configuration (composed into the daemon's config as ``nav``)."""
 
@@ -275,3 +349,4 @@ class NavConfig:
     mounting: MountingConfig = section(MountingConfig, "IMU-to-vehicle mounting rotation")
     init: InitConfig = section(InitConfig, "initial alignment")
     covariance: CovarianceConfig = section(CovarianceConfig, "covariance conditioning")
+    integrity: IntegrityConfig = section(IntegrityConfig, "filter consistency (integrity) monitor")

@@ -28,6 +28,9 @@ INPUT_COUNTERS = (
     "speed_too_late",  # older than odometer.max_age_s (dropped)
     "speed_before_init",  # arrived before the filter was aligned (dropped)
     "covariance_repairs",  # P had to be floored or made positive definite
+    "integrity_alarms",  # consistency monitor: episodes of NHC innovations persistently outside their covariance
+    "integrity_failures",  # ... of which grossly so (speed not to be used)
+    "integrity_inflations",  # its recovery step: velocity/attitude/gyro bias covariance inflated
 )
 
 

@@ -42,6 +42,8 @@ from odonetd.nav.config import NavConfig
 from odonetd.nav.earth import omega_ie_n
 from odonetd.nav.ekf import Ekf
 from odonetd.nav.health import HealthCounters, NavHealth
+from odonetd.nav.integrity import IntegrityLevel, IntegrityMonitor
+from odonetd.nav.odo_calibration import CalibrationCheck
 from odonetd.nav.ins import ImuSample, Increment, NavState, _qdcm, _rotvec_quat, gravity, increment, mechanise, radii
 from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_to_dcm
 
@@ -93,6 +95,9 @@ class NavSolution:
     odo_offset_sd_mps: float
     time_since_gnss_s: float  # since the last fix used (inf if none)
     stationary: bool
+    # consistency monitor (odonetd.nav.integrity): "inconsistent" = the covariance does not cover
+    # the real error (speed to be flagged degraded), "failed" = grossly so (speed not to be used)
+    integrity: IntegrityLevel = "ok"
 
 
 @dataclass(frozen=True)
@@ -164,6 +169,9 @@ class Navigator:
         self._health = HealthCounters()
         # detector standstills refused because the filter's speed contradicts them (see _contradicted_standstill)
         self._health.counters.setdefault("standstill_refused_moving", 0)
+        self._integrity = IntegrityMonitor(cfg.integrity) if cfg.integrity.enabled else None
+        self._integrity_failed = False
+        self._last_nis: Array | None = None
         self._average = cfg.imu.sample_convention == "average"
         self._gate = cfg.gating.nis_threshold
         self._allowed_fix = set()
@@ -243,6 +251,9 @@ class Navigator:
         self._t_last_gnss = -math.inf
         self._t_last_fix_ok = -math.inf  # last fix that could be used (see _gnss_arriving)
         self._t_last_nhc = -math.inf
+        oc = self.cfg.odometer
+        self._calib_check = CalibrationCheck(oc.calibration_check_lag_s, oc.calibration_check_window_s,
+                                             oc.calibration_check_min_s, oc.calibration_check_ratio)
         self._t_last_zupt = -math.inf
         self._gyro_acc = [0.0] * 7  # sums of the raw gyro (x, y, z, x^2, y^2, z^2, n) since the last ZARU
         self._gnss_reject_since: float | None = None
@@ -382,6 +393,7 @@ class Navigator:
             odo_offset_sd_mps=float(sd[16]),
             time_since_gnss_s=st.t_s - self._t_last_gnss,
             stationary=bool(self._stationary) and not self._zupt_vetoed,  # the switch in use
+            integrity=self._integrity.level if self._integrity is not None else "ok",
         )
 
     def persisted(self) -> PersistedNavState:
@@ -620,6 +632,9 @@ class Navigator:
             acc = self._update("gnss", y, H, r)
             dx = self._last_dx
             self._gnss_prev = (fix.t_s, y - (H @ dx if dx is not None else 0.0))
+        if self._integrity is not None:
+            self._integrity.add_gnss(st.t_s, bool(acc[:2].all()))
+            self._integrity_check(st.t_s)
         if acc[:2].all():  # GNSS-aided only when the fix was taken whole in the horizontal
             self._t_last_gnss = st.t_s
             if self._mode is FusionMode.DEAD_RECKONING:
@@ -628,9 +643,18 @@ class Navigator:
             self._gnss_reject_since = None
         elif self._gnss_reject_since is None:
             self._gnss_reject_since = fix.t_s
-        elif fix.t_s - self._gnss_reject_since >= self.cfg.gating.gnss_reset_after_s:
+        elif fix.t_s - self._gnss_reject_since >= self._gnss_reset_after():
             # a component refused for this long: the filter, not the receiver, is off
             self._reset_to_gnss(fix, sd, v_est)
+
+    def _gnss_reset_after(self) -> float:
+        """Rejection time before the reset to GNSS: ``gating.gnss_reset_after_s``, shorter
+        (``integrity.reset_after_s``) while the consistency monitor says the filter is off."""
+        after = self.cfg.gating.gnss_reset_after_s
+        mon = self._integrity
+        if mon is not None and mon.level != "ok":
+            after = min(after, self.cfg.integrity.reset_after_s)
+        return after
 
     def _aligning_static(self) -> bool:
         if self._stationary is not None:
@@ -760,14 +784,33 @@ class Navigator:
         self._health.count("gnss_resets")
         heading = v_est is not None and math.hypot(v_est[0], v_est[1]) >= self.cfg.init.course_speed_mps
         self._reset_from_fix(fix, sd, v_est, heading)
+        mon = self._integrity
+        if mon is not None:
+            # the NHC window is of the solution before the reset; an alarm still standing says an IMU
+            # fault corrupted what the reset does not touch (level, gyro bias): inflate those too
+            mon.reset()
+            if mon.level != "ok" and self.cfg.integrity.recover:
+                self._integrity_inflate()
 
     def _speed(self, speed: float, sigma: float, source: str) -> None:
         st = self._state
         v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
         if source == "pseudo":
+            oc = self.cfg.odometer
+            gnss = self._gnss_arriving()
+            if gnss:
+                self._calib_check.add(st.t_s, speed, float(v_v[0]), self._odo_scale, self._odo_offset)
+            elif oc.pseudo_calibration_in_outages == "never" or (
+                oc.pseudo_calibration_in_outages == "auto" and not self._calib_check.use_calibration()
+            ):
+                # without fixes the network speed is used as it is: the scale/offset fitted to the last
+                # minute(s) are then its segment-long errors, not a calibration (odo_calibration.py)
+                y, H, r = updates.wheel_odometer(v_v, Hv, speed, sigma)
+                self._update("pseudo_odo", y, H, r)
+                return
             y, H, r = updates.pseudo_odometer(v_v, Hv, self._odo_scale, self._odo_offset, speed, sigma)
             held = None
-            if self.cfg.odometer.pseudo_calibrate_only_with_gnss and self._gnss_arriving():
+            if oc.pseudo_calibrate_only_with_gnss and gnss:
                 # GNSS carries the velocity: calibrate scale/offset only. They are calibrated also
                 # while the gate refuses the fixes for a while (holding them then measured worse
                 # on wid_trial06: bus speed RMSE 0.65 -> 0.77 m/s)
@@ -818,6 +861,9 @@ class Navigator:
             v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
             y, H, r = updates.nhc(v_v, Hv, cfg.nhc.sigma_mps)
             self._update("nhc", y, H, r)
+            if self._integrity is not None:
+                self._integrity.add_nhc(t, self._last_nis)
+                self._integrity_check(t)
         if self._mode is FusionMode.GNSS_AIDED and t - self._t_last_gnss > cfg.gnss.timeout_s:
             self._mode = FusionMode.DEAD_RECKONING
 
@@ -860,6 +906,7 @@ class Navigator:
         dx, nis, acc = self._ekf.update(y, H, r, self._gate, held, soft)
         n_acc = int(acc.sum())
         self._last_dx = dx
+        self._last_nis = nis
         if soft is not None:
             inflated = soft & ~acc
             streak[acc | inflated] = 0
@@ -873,6 +920,31 @@ class Navigator:
         if dx is not None:
             self._feedback(dx)
         return acc
+
+    def _integrity_check(self, t: float) -> None:
+        """Evaluate the consistency monitor; count its episodes and apply its recovery step."""
+        ev = self._integrity.evaluate(t)
+        if ev.onset:
+            self._health.count("integrity_alarms")
+        failed = ev.level == "failed"
+        if failed and not self._integrity_failed:
+            self._health.count("integrity_failures")
+        self._integrity_failed = failed
+        if ev.inflate:
+            self._integrity_inflate()
+
+    def _integrity_inflate(self) -> None:
+        """Recovery of an inconsistent filter (Groves 2013, 17.3.3: covariance reset): raise the
+        velocity, attitude and gyro bias stds to at least ``integrity.inflate_*`` (correlations
+        kept), so that GNSS and NHC pass the gate again and re-estimate them."""
+        c = self.cfg.integrity
+        target = np.zeros(ekf.N)
+        target[3:6] = c.inflate_velocity_sd_mps**2
+        target[6:8] = (c.inflate_level_sd_deg * DEG) ** 2
+        target[8] = (c.inflate_heading_sd_deg * DEG) ** 2
+        target[9:12] = (c.inflate_gyro_bias_sd_deg_per_s * DEG) ** 2
+        self._ekf.add_noise(np.maximum(target - np.diag(self._ekf.P), 0.0))
+        self._health.count("integrity_inflations")
 
     def _inflate_for(self, y: Array, H: Array, r: Array, rows: Array, held: Array | None) -> None:
         """Lock-out escape: for each of ``rows`` over the gate, grow the velocity variances (only

@@ -68,9 +68,20 @@ class SpeedConfig:
     zero_velocity_mps: float = param(0.1, lo=0.0, hi=5.0, unit="m/s", doc="speed below this means standstill")
     zero_velocity_source: Literal["raw", "filtered"] = param("filtered", doc="which speed the zero-velocity test uses")
     pseudo_odo_sd_mps: float = param(
-        1.0, lo=0.01, hi=10.0, unit="m/s",
-        doc="std of the pseudo-odometer measurement (the paper's 0.3 is not what this model reaches on unseen drives: "
-        "filtered RMSE 0.8-0.9 m/s on WID leave-one-out, models/README.md)",
+        2.0, lo=0.01, hi=100.0, unit="m/s",
+        doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise; the "
+        "paper's 0.3 is not what this model reaches on unseen drives: filtered RMSE 0.8 m/s, correlated over 4-10 s, "
+        "so a white-noise std of a few times that). Issue 6, 60 s outages, leave-one-drive-out models, without the "
+        "scale/offset in the outage (nav.odometer.pseudo_calibration_in_outages never, or auto, which measured the "
+        "same): RMS 0.5 -> 44.9 m, 1 -> 19.6, 2 -> 17.4, 3 -> 16.7, 4 -> 16.4, 6 -> 16.8, 8 -> 17.8, 20 -> 23.7 "
+        "(NHC only 31.4); above 2 the all-GNSS bus speed gets worse where fixes drop out (wid_trial06 0.57 -> "
+        "0.59 m/s)",
+    )
+    pseudo_odo_input: Literal["filtered", "raw"] = param(
+        "filtered",
+        doc="the navigator's pseudo-odometer measurement: the post-filtered speed (filtered) or the network's raw "
+        "output (raw; the navigator's own strapdown then does what kalman_imu does, and the accelerometer is not "
+        "counted twice). The standstill flag and the CAN frames use the post-filtered speed either way",
     )
     max_gap_s: float = param(
         0.1, lo=0.0, hi=10.0, unit="s", doc="a gap between samples longer than this restarts the window and the filter"

@@ -33,6 +33,10 @@ class PseudoOdoOutput:
     zero_velocity: bool  # standstill flag from the configured source speed
     sigma_mps: float  # 1-sigma of the pseudo-odometer measurement (filtered speed)
     filter_delay_s: float  # group delay of the post-filter (0.64 s for fir64, 0 for the Kalman filters)
+    # the navigator's pseudo-odometer measurement (SpeedConfig.pseudo_odo_input): the filtered speed at
+    # the instant it refers to, or the raw network speed at t_s
+    measurement_t_s: float = math.nan
+    measurement_mps: float = math.nan
 
 
 @dataclass
@@ -54,6 +58,7 @@ class PseudoOdometer:
         self._last_t = -math.inf
         self._max_gap = max(cfg.max_gap_s, 1.5 / cfg.model.sample_rate_hz)
         self._use_raw_for_zero = cfg.zero_velocity_source == "raw"
+        self._measure_raw = cfg.pseudo_odo_input == "raw"
 
     def reset(self) -> None:
         self.window.reset()
@@ -87,4 +92,6 @@ class PseudoOdometer:
             zero_velocity=zv,
             sigma_mps=self.cfg.pseudo_odo_sd_mps,
             filter_delay_s=self.filter.delay_s,
+            measurement_t_s=float(t_s) if self._measure_raw else float(t_s) - self.filter.delay_s,
+            measurement_mps=max(raw, 0.0) if self._measure_raw else filtered,
         )

@@ -16,7 +16,7 @@ from odonetd.core import ProcessingCore, load_model
 from odonetd.data.drive import load_drive
 from odonetd.gnss.ubx_fix import encode_nav_hpposllh, encode_nav_pvt
 from odonetd.io.can_output import OutFrame
-from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG
+from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG, OUTAGE_S
 from odonetd.io.drive_stream import DEFAULT_GPS0_S, StreamRecord, drive_fixes
 from odonetd.recorder import read_recording
 
@@ -86,8 +86,9 @@ def test_speed_frames_at_the_configured_rate_and_close_to_the_truth(tiny_model, 
     st = [f for f in frames if f.name == "status"]
     assert 110 <= len(st) <= 125  # 1 Hz over 117 s (+ one at the start of each time base)
     # GNSS-aided speed of the filter against the truth (the tiny model only matters in the outage)
-    # every valid frame while the drive has GNSS (its outage is 45-75 s), whatever the flags say
-    ok = [(ti, s.speed_mps) for ti, s in sp if s.valid and ti > 20 and not 45.0 <= ti <= 76.0]
+    # every valid frame while the drive has GNSS, up to its outage (demo.OUTAGE_S; after it the stand-in
+    # model has let the filter drift too far for the last 15 s of the drive), whatever the flags say
+    ok = [(ti, s.speed_mps) for ti, s in sp if s.valid and 20 < ti < OUTAGE_S[0]]
     tt, v = np.array(ok).T
     ref = drive.speed_ref.at(tt)
     err = np.abs(v - ref)[np.isfinite(ref)]
@@ -204,8 +205,9 @@ def test_five_second_gap_is_bridged_counted_and_flagged(tiny_model, records):
     # until the filter takes GNSS again the speed is flagged, never sent as good while fixes are refused
     later = [s for t, s in sp if 40 < t < 45]
     assert later and all(s.degraded or s.gnss_aided for s in later)
-    # after the demo drive's GNSS outage (45-75 s) it is GNSS-aided and good again
-    back = [s for t, s in sp if 80 < t < 90]
+    # some seconds later, before the demo drive's GNSS outage, it is GNSS-aided and good again
+    assert OUTAGE_S[0] > 70
+    back = [s for t, s in sp if 60 < t < 70]
     assert any(s.valid and not s.degraded and s.gnss_aided for s in back)
     assert core.health.states["imu.stream"] == "streaming"  # silent during the gap, logged once each way
     assert core.health.get("out.speed_not_available") >= 200

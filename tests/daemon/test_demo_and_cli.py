@@ -34,7 +34,7 @@ def test_demo_runs_the_pipeline_and_ends_by_itself(tmp_path, shipped_model):
     assert len(rows) > 40  # one line every 2 s of the two-minute drive
     assert "failed their CRC" in lines[-1] and " 0 failed their CRC" in lines[-1]
     rmse = float(lines[-1].split("RMSE ")[1].split(" ")[0])
-    assert rmse < 1.0, lines[-1]  # measured 0.27 m/s
+    assert rmse < 1.0, lines[-1]  # measured 0.57 m/s (1.02 in its 30 s GNSS outage)
     # the generated drive was cached: a second run reuses it
     assert any((tmp_path / "cache" / "odonetd").glob("demo-*/demo.orec"))
 

@@ -257,3 +257,84 @@ def test_not_a_folder_and_bad_schedule(sim_drive, tmp_path):
     _assert_one_line_error(evaluate("speed", str(tmp_path / "nope")), "no such directory")
     p = evaluate("outages", str(sim_drive), "--outage-s", "60", "--period-s", "30")
     assert p.returncode == 2 and "--period-s" in p.stderr and "Traceback" not in p.stderr
+
+
+# ------------------------------------------------------------------- per-drive models
+
+
+@pytest.fixture(scope="module")
+def per_drive_dir(tmp_path_factory) -> Path:
+    """A folder of per-drive models: ``lodo-sim_short`` answers 8 m/s (the default model 5 m/s)."""
+    d = tmp_path_factory.mktemp("per_drive")
+    (d / "lodo-sim_short").mkdir()
+    write_constant_model(d / "lodo-sim_short" / "odonet.onnx", PER_DRIVE_SPEED)
+    (d / "lodo-other_drive").mkdir()  # a model for a drive not evaluated: not used, not loaded
+    return d
+
+
+PER_DRIVE_SPEED = 8.0
+
+
+def test_model_per_drive_speed_uses_the_drives_own_model(sim_drive, const_model, per_drive_dir):
+    p = evaluate("speed", str(sim_drive), "--model", str(const_model), "--model-per-drive", str(per_drive_dir), "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    want = str(per_drive_dir / "lodo-sim_short" / "odonet.onnx")
+    assert doc["models"]["drives"] == {"sim_short": {"path": want, "source": "per-drive"}}
+    assert doc["models"]["default"] == str(const_model) and doc["drives"][0]["model"] == want
+    assert "sim_short: model" in p.stderr and "per-drive" in p.stderr
+    # the raw error is the reference's distance from 8 m/s (the per-drive model), not from 5 m/s
+    drive = load_drive(sim_drive)
+    t = drive.imu.t_s
+    v = drive.speed_ref.at(t[t >= t[0] + 1.0])
+    rmse = lambda c: math.sqrt(np.nanmean((v - c) ** 2))  # noqa: E731
+    assert doc["drives"][0]["raw"]["rmse"] == pytest.approx(rmse(PER_DRIVE_SPEED), rel=0.03)
+    assert abs(rmse(PER_DRIVE_SPEED) - rmse(CONST_SPEED)) > 0.5  # the test tells the two apart
+
+
+def test_model_per_drive_outages_and_fallback(sim_drive, const_model, per_drive_dir, tmp_path):
+    # another prefix: no model for sim_short there -> the default model, said in the output
+    p = evaluate("outages", str(sim_drive), "--outage-s", "15", "--period-s", "40", "--offsets-s", "20",
+                 "--modes", "pseudo_odo", "--model", str(const_model), "--model-per-drive", str(per_drive_dir),
+                 "--model-prefix", "loo-")  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert f"default {const_model} on sim_short" in p.stdout and "per-drive" in p.stdout
+    assert "default: no loo-sim_short" in p.stderr
+    raw_cfg = tmp_path / "raw.yaml"  # no post-filter: the network's speed is the constant itself
+    raw_cfg.write_text("speed:\n  postfilter: none\n")
+    p = evaluate("outages", str(sim_drive), "--outage-s", "15", "--period-s", "40", "--offsets-s", "20",
+                 "--modes", "pseudo_odo", "--model", str(const_model), "--model-per-drive", str(per_drive_dir), "--json",
+                 "--diagnose", "--config", str(raw_cfg))  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    # the diagnosis: the 8 m/s network's error in each outage is known from the truth
+    drive = load_drive(sim_drive)
+    assert len(doc["diagnosis"]) == len(doc["modes"]["pseudo_odo"]["outages"]) >= 1
+    for row in doc["diagnosis"]:
+        t = np.arange(row["start_s"], row["start_s"] + 15.0, 0.02)
+        want = float(np.nanmean(PER_DRIVE_SPEED - drive.speed_ref.at(t)))
+        assert row["net_bias_mps"] == pytest.approx(want, abs=0.1) and row["net_int_m"] == pytest.approx(15.0 * want, abs=1.5)
+        assert math.isfinite(row["scale_in"]) and math.isfinite(row["offset_in_mps"]) and row["bus_bias_mps"] is not None
+    want = str(per_drive_dir / "lodo-sim_short" / "odonet.onnx")
+    assert doc["drives"][0]["model"] == want and doc["models"]["drives"]["sim_short"]["source"] == "per-drive"
+    assert set(doc["modes"]) == {"pseudo_odo"} and doc["modes"]["pseudo_odo"]["rms_max_h_err_m"] is not None
+
+
+def test_model_per_drive_bad_folder_and_bad_model(sim_drive, const_model, tmp_path):
+    _assert_one_line_error(evaluate("speed", str(sim_drive), "--model-per-drive", str(tmp_path / "nope")), "--model-per-drive", "not a directory")
+    (tmp_path / "lodo-sim_short").mkdir()
+    (tmp_path / "lodo-sim_short" / "odonet.onnx").write_bytes(b"not onnx")
+    p = evaluate("outages", str(sim_drive), "--model", str(const_model), "--model-per-drive", str(tmp_path))
+    _assert_one_line_error(p, "lodo-sim_short")
+
+
+def test_per_drive_models_choice(tmp_path):
+    from odonetd.evaluation.runner import per_drive_models
+
+    (tmp_path / "lodo-a").mkdir()
+    (tmp_path / "lodo-a" / "odonet.onnx").write_bytes(b"x")
+    (tmp_path / "lodo-b").mkdir()  # folder without the model: default
+    got = per_drive_models(["a", "b", "c"], tmp_path, Path("dflt.onnx"))
+    assert got == {"a": (tmp_path / "lodo-a" / "odonet.onnx", "per-drive"), "b": (Path("dflt.onnx"), "default"),
+                   "c": (Path("dflt.onnx"), "default")}  # fmt: skip
+    assert per_drive_models(["a"], tmp_path, Path("d.onnx"), prefix="x-") == {"a": (Path("d.onnx"), "default")}

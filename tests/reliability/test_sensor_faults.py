@@ -56,6 +56,7 @@ def test_the_clean_drive_is_clean(clean):
     assert run.core.input_errors() == 0 and run.core.nav_restarts == 0
     counts = clean.counts_at[max(clean.counts_at)]
     assert counts.get("nav.gnss_resets", 0) == 0 and counts.get("nav.gated.nhc", 0) == 0
+    assert counts.get("nav.integrity_alarms", 0) == 0  # no false alarm of the consistency monitor
 
 
 def test_saturated_axis_is_counted_and_flagged(outcome):
@@ -93,15 +94,12 @@ def test_rtk_fixed_float_single_is_reported_and_single_refused(outcome):
     assert o.recovered_s is not None and o.recovered_s < 2.0, describe(o)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known defect, open in issue 8: TimeSync (odonetd/timesync.py _add_pair/on_gnss_time) takes a "
-    "receiver whose second label jumps 2 s as a clock jump and restarts the filter twice; it should "
-    "judge the jump against the firmware clock and ignore it unless it persists"))
 def test_fixes_with_a_wrong_time_are_refused_and_do_not_move_the_time_base(outcome):
     """A receiver stamping its fixes 2 s late (valid and fully resolved) for 6 s: the fixes must
-    be refused (counted) and the time base must stay on the PPS-disciplined firmware clock. Today
-    three PPS paired with the wrong seconds confirm a 'clock jump': the time base moves by 2 s
-    and back, the filter restarts twice, frames are stamped 2 s off."""
+    be refused (counted) and the time base must stay on the PPS-disciplined firmware clock
+    (:class:`odonetd.timesync.TimeSync` judges each label against it; before that rule, three PPS
+    paired with the wrong seconds confirmed a 'clock jump': the time base moved by 2 s and back,
+    the filter restarted twice, max position error 24 m)."""
     o = outcome("fixes with a wrong time")
     assert o.caught > 0, describe(o)
     assert o.nav_restarts == 0 and o.time_jumps_s < 0.1, describe(o)
@@ -111,34 +109,39 @@ def test_fixes_with_a_wrong_time_are_refused_and_do_not_move_the_time_base(outco
 def test_stuck_axis_is_detected_and_flagged(outcome):
     """A MEMS axis repeating a bit-identical value for 0.5 s has stopped (noise alone makes every
     sample differ): it must be counted (a counter named ``imu.stuck...``) and flag the output
-    degraded. Today nothing notices; the filter drifts 100 m off while the frames stay valid."""
+    degraded (before the detector, nothing noticed; the filter drifted 100 m off while the frames
+    stayed valid)."""
     o = outcome("stuck gyro axis")
     stuck = sum(v for k, v in o.counts.items() if k.startswith("imu.stuck"))
     assert stuck > 0, describe(o)
     assert o.flagged > 0.9, describe(o)
+    # once the stuck axis has turned the heading, the consistency monitor sees it too: it keeps
+    # the output flagged after the fault hold until GNSS confirms the filter again, and resets the
+    # filter to GNSS early (integrity.reset_after_s), so that it comes back within the 5 s left of
+    # the run (measured 2.4 s; position error 13 m, 119 m without the monitor)
+    assert o.counts.get("nav.integrity_alarms", 0) > 0, o.counts
+    assert o.recovered_s is not None, describe(o)
+    assert o.pos_err_max_m < 30.0, describe(o)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known weakness, open in issue 8: with the pseudo-odometer's default sigma at 1.0 m/s the gating "
-    "catches the 0.5 deg/s step only partly (67 NHC rejections measured, none on the clean drive)"))
-def test_gyro_bias_step_is_caught_by_the_gating(outcome):
+def test_gyro_bias_step_is_caught_by_the_consistency_monitor_and_recovered(outcome):
+    """The NHC gate alone sees a 0.5 deg/s gyro bias step only partly (67 rejections measured
+    before the monitor; none on the clean drive): the consistency monitor (odonetd.nav.integrity)
+    finds the NHC innovations persistently outside their covariance, flags the output and
+    inflates the covariance, after which the filter takes GNSS again and estimates the new bias
+    (without it the position ran 9 m off and the speed 1.9 m/s, flagged valid)."""
     o = outcome("gyro bias step")
-    assert o.caught > 100, describe(o)  # NHC innovations rejected (none on the clean drive)
+    assert o.caught > 0, describe(o)  # alarms (none on the clean drive: test_the_clean_drive_is_clean)
+    assert o.counts.get("nav.integrity_inflations", 0) > 0, o.counts
+    assert o.pos_err_max_m < 1.0, describe(o)
 
 
-_SILENT_XFAIL = pytest.mark.xfail(strict=True, reason=(
-    "known defect, open in issue 8: once the fault hold expires the filter's speed std (0.05-0.09 m/s) "
-    "is far below its real error after a stuck axis or a gyro bias step, so wrong speeds go out "
-    "valid and not degraded; needs a consistency check of the filter against GNSS/NHC innovations"))
-
-
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=_SILENT_XFAIL) if n in ("stuck gyro axis", "gyro bias step") else n for n in FAULTS
-])
+@pytest.mark.parametrize("name", list(FAULTS))
 def test_no_silent_wrong_speed(outcome, name):
     """Integrity: whatever the fault, a frame the daemon flags valid and not degraded is within
-    0.5 m/s of the true speed (today the filter's reported std stays at 0.05-0.1 m/s after an IMU
-    fault while it is off by up to 4.7 m/s)."""
+    0.5 m/s of the true speed. After a stuck axis or a gyro bias step the filter's reported std
+    stays at 0.05-0.1 m/s while it is off by up to 4.7 m/s: the consistency monitor
+    (odonetd.nav.integrity) must flag those frames from the NHC innovations."""
     o = outcome(name)
     assert o.silent_frames == 0, describe(o)
 

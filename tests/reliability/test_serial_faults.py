@@ -40,7 +40,9 @@ def test_the_daemon_survives_and_stops_cleanly(session):
 _FLOOD_XFAIL = pytest.mark.xfail(strict=False, reason=(
     "known defect, open in issue 8: after a 10x flood the filter does not take whole GNSS fixes "
     "again within the 20 s horizon (measured: not recovered), since the gnss_aided flag became "
-    "strict (a fix counts only when taken whole in the horizontal)"))
+    "strict (a fix counts only when taken whole in the horizontal). Timing-dependent: recovered "
+    "0.0 s in 2 of 5 sessions measured 2026-12-13; the consistency monitor (nav.integrity) does "
+    "not act here (0 alarms, 0 inflations over the whole session)"))
 
 
 @pytest.mark.parametrize("name", [

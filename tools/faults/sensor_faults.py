@@ -56,11 +56,11 @@ def faults_table():
 
     return (
         SensorFault("stuck gyro axis", "gyro z holds its last value (bit-exact) for 14 s, through a 90 deg turn",
-                    44.0, 58.0, ("imu.stuck",), wire=lambda r, d: fi.stuck_axis(r, "gyro", 2, 44.0, 58.0)),
+                    44.0, 58.0, ("imu.stuck_axis",), wire=lambda r, d: fi.stuck_axis(r, "gyro", 2, 44.0, 58.0)),
         SensorFault("saturated gyro axis", f"gyro z range +-{RANGE_RAD_S} rad/s, the turn needs 0.48 rad/s",
                     51.0, 55.0, ("imu.saturated",), sim={"imu_errors": fi.consumer_imu(gyro_range_rad_s=RANGE_RAD_S)},
                     wire=lambda r, d: fi.flag_saturation(r, RANGE_RAD_S)[0], detect_s=0.3),
-        SensorFault("gyro bias step", "gyro z bias +0.5 deg/s from 32 s on", 32.0, 64.0, ("nav.gated.nhc",),
+        SensorFault("gyro bias step", "gyro z bias +0.5 deg/s from 32 s on", 32.0, 64.0, ("nav.integrity_alarms",),
                     sim={"imu_errors": fi.consumer_imu(faults=(ImuFault("bias_step", "gyro", 2, 32.0,
                                                                         value=float(np.radians(0.5))),))},
                     detect_s=10.0, until_s=56.0),

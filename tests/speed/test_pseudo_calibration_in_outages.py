@@ -1,0 +1,128 @@
+"""The learned pseudo-odometer's scale/offset in a GNSS outage (nav.odometer.pseudo_calibration_in_outages).
+
+The network's errors on real drives are segment-long offsets (issue 6 diagnosis): what the
+filter's scale/offset fit while GNSS is good is the last segment's error, not a calibration that
+holds in the outage; on an unfamiliar car or a simulated IMU the error is a stable offset, and the
+calibration is what makes the speed right. Simulated (a 30 s outage at 50 s), three networks:
+
+- "jump": +0.8 m/s high before the outage and right inside it: applying the learned offset
+  ("always") makes the outage speed ~0.8 m/s low; "never" uses the network as it is;
+- "stable": +0.8 m/s high all along: "never" carries the whole error into the outage, "always"
+  removes it;
+- "segments": an offset of +-0.8 m/s that flips every 8 s: a fit of the past is wrong later on.
+
+"auto" (default) must choose like the better of the two in the "stable" and "segments" cases: the
+calibration of 30 s earlier predicts a stable error and fails on a segment-long one
+(:mod:`odonetd.nav.odo_calibration`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from odonetd.nav.config import LeverArmConfig, MountingConfig, NavConfig, OdometerConfig
+from odonetd.nav.navigator import Navigator
+from odonetd.nav.rotation import dcm_to_euler
+from odonetd.sim import GnssConfig, ImuErrors, Scenario, accelerate, brake, cruise, simulate, stop, turn
+
+A, L = 50.0, 30.0  # outage start and length (s)
+OFFSET_BEFORE = 0.8  # m/s, the network's error before the outage (none inside)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    segs = (stop(5.0), accelerate(8.0, 2.0), cruise(20.0), turn(90, radius_m=30.0), cruise(30.0), turn(-90, radius_m=30.0),
+            cruise(15.0), brake(0.0, 2.0), stop(3.0))  # fmt: skip
+    return simulate(Scenario("calib", segs), ImuErrors.consumer_mems(), GnssConfig(outages=((A, A + L),)),
+                    mounting=np.radians([0.0, 2.0, -3.0]), rate_hz=50.0, seed=7)  # fmt: skip
+
+
+def _error(kind: str, t: float) -> float:
+    if kind == "jump":
+        return OFFSET_BEFORE if t < A else 0.0
+    if kind == "stable":
+        return OFFSET_BEFORE
+    return OFFSET_BEFORE if int(t // 8.0) % 2 == 0 else -OFFSET_BEFORE  # "segments"
+
+
+def _run(res, apply_in_outages: str, kind: str = "jump"):
+    la = res.lever_arms
+    cfg = NavConfig(
+        lever_arms=LeverArmConfig(gnss_antenna_v_m=la.antenna_from_imu_v, wheel_point_v_m=tuple(-np.asarray(la.imu_from_axle_v))),
+        mounting=MountingConfig(euler_deg=tuple(np.degrees(dcm_to_euler(res.C_bv))), status="coarse"),
+        # the check's lag and evidence shortened to fit the 45 s of driving before this outage
+        odometer=OdometerConfig(pseudo_calibration_in_outages=apply_in_outages, calibration_check_lag_s=10.0,
+                                calibration_check_min_s=10.0),
+    )
+    nav = Navigator(cfg)
+    t, W, F, v = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b, res.truth.speed_mps
+    rng = np.random.default_rng(3)
+    gi = 0
+    speed_err, offsets = [], []
+    for k in range(t.size):
+        while gi < len(res.gnss) and res.gnss[gi].t_s <= t[k]:
+            nav.add_gnss(res.gnss[gi])
+            gi += 1
+        nav.set_stationary(t[k], bool(v[k] < 0.01))
+        if v[k] > 0.01:
+            err = _error(kind, t[k])
+            nav.add_speed(t[k], v[k] + err + rng.normal(0.0, 0.2), 1.0, "pseudo")
+        nav.add_imu(t[k], W[k], F[k])
+        s = nav.solution
+        if A + 5.0 <= t[k] < A + L and s is not None and s.initialised:
+            speed_err.append(s.speed_mps - v[k])
+        if abs(t[k] - (A - 0.02)) < 0.011:
+            offsets.append(s.odo_offset_mps + s.odo_scale * v[k])
+    return float(np.mean(speed_err)), offsets[0]
+
+
+def test_learned_offset_is_applied_in_the_outage_only_when_told(sim):
+    bias_old, learned = _run(sim, "always")
+    bias_new, learned_new = _run(sim, "never")
+    print(f"\nlearned before the outage {learned:+.2f} m/s; speed error in the outage: applied {bias_old:+.2f}, "
+          f"not applied {bias_new:+.2f} m/s")  # fmt: skip
+    # the calibration states learn the pre-outage error either way (they are still estimated with GNSS)
+    assert learned == pytest.approx(OFFSET_BEFORE, abs=0.25) and learned_new == pytest.approx(learned, abs=1e-6)
+    assert bias_old < -0.4  # the stale offset is subtracted from a network that is now right
+    assert abs(bias_new) < 0.2
+
+
+def test_auto_applies_a_calibration_that_predicts_and_not_one_that_does_not(sim):
+    stable = {m: _run(sim, m, "stable")[0] for m in ("always", "never", "auto")}
+    segments = {m: _run(sim, m, "segments")[0] for m in ("always", "never", "auto")}
+    print(f"\nmean speed error in the outage: stable offset {stable}, flipping offset {segments}")
+    assert abs(stable["always"]) < 0.3 < abs(stable["never"])  # the setting matters in this case
+    assert stable["auto"] == pytest.approx(stable["always"], abs=1e-9)
+    assert segments["auto"] == pytest.approx(segments["never"], abs=1e-9)
+
+
+class _Ramp:
+    """A stand-in network: the speed is the mean forward specific force of the window (known exactly)."""
+
+    def predict(self, window: np.ndarray) -> float:
+        return float(np.mean(window[:, 3])) - 0.5
+
+
+@pytest.mark.parametrize("source", ["filtered", "raw"])
+def test_pseudo_odo_input_selects_the_navigators_measurement(source):
+    import dataclasses
+
+    from odonetd.speed.config import SpeedConfig
+    from odonetd.speed.pseudo_odometer import PseudoOdometer
+
+    cfg = dataclasses.replace(SpeedConfig(), postfilter="fir64", pseudo_odo_input=source)
+    po = PseudoOdometer(_Ramp(), cfg)
+    outs = []
+    for k in range(200):
+        o = po.push(k * 0.02, np.zeros(3), np.array([np.sin(0.1 * k) + 0.6, 0.0, -9.8]))
+        if o is not None:
+            outs.append(o)
+    assert len(outs) == 151
+    for o in outs:
+        if source == "raw":  # the network's own output at its own time (clamped to >= 0 like the filters)
+            assert o.measurement_t_s == o.t_s and o.measurement_mps == max(o.speed_raw_mps, 0.0)
+        else:  # the post-filtered speed at the instant it refers to
+            assert o.measurement_t_s == pytest.approx(o.t_s - 0.64) and o.measurement_mps == o.speed_filtered_mps
+        assert o.zero_velocity == (o.speed_filtered_mps < cfg.zero_velocity_mps)  # the flag is the filtered one either way
+    assert any(o.speed_raw_mps < 0.0 for o in outs) and any(o.speed_raw_mps != o.speed_filtered_mps for o in outs)
