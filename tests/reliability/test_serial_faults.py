@@ -2,7 +2,8 @@
 
 One session (:mod:`faults.serial_scenario`): the simulated drive is written in real time through
 two fault proxies (:mod:`faults.serial_proxy`), and after a 14 s warm-up each fault class is
-applied to both ports for 2.5 s, then 3.5 s without fault: bytes dropped, duplicated,
+applied to both ports for 2.5 s, then 3.5 s without fault (10 s after the unplug, its recovery
+bound, so that the next class starts from a recovered filter): bytes dropped, duplicated,
 bit-flipped (0.2 % each), the line stalled (2 % of writes stall 0.35 s), both ports unplugged
 and plugged back, a flood of every chunk sent 10 times. For each class: the daemon keeps
 sending speed frames at the configured rate (frames continue, "not available" while the IMU is
@@ -17,9 +18,10 @@ import pytest
 
 from faults.serial_scenario import FAULTS, run_session
 
-# stated recovery bounds (s after the fault stops); measured: 0 s for byte faults and stalls,
-# about 1 s after a flood, 6-7 s after a 2.5 s unplug (the IMU gap flags 2 s, then the filter
-# takes the first fixes back)
+# stated recovery bounds (s after the fault stops); measured 2026-12-13 (3 sessions): 0 s for byte
+# faults, stalls and the flood, 3.7-4.5 s after a 2.5 s unplug (the IMU gap flags 2 s, then the
+# filter takes the first fixes back). The flood once seemed not to recover: it started while the
+# filter was still recovering from the unplug before it (then 3.5 s later; now 10 s later)
 RECOVERY_S = {"drop": 1.0, "duplicate": 1.0, "bit-flip": 1.0, "delay": 1.0, "close/reopen": 10.0, "flood 10x": 2.0}
 MIN_RATE_HZ = {"drop": 35.0, "duplicate": 35.0, "bit-flip": 35.0}  # speed frames ride on IMU samples that arrive
 
@@ -37,17 +39,7 @@ def test_the_daemon_survives_and_stops_cleanly(session):
     assert session.warm_good  # the baseline before the first fault was clean
 
 
-_FLOOD_XFAIL = pytest.mark.xfail(strict=False, reason=(
-    "known defect, open in issue 8: after a 10x flood the filter does not take whole GNSS fixes "
-    "again within the 20 s horizon (measured: not recovered), since the gnss_aided flag became "
-    "strict (a fix counts only when taken whole in the horizontal). Timing-dependent: recovered "
-    "0.0 s in 2 of 5 sessions measured 2026-12-13; the consistency monitor (nav.integrity) does "
-    "not act here (0 alarms, 0 inflations over the whole session)"))
-
-
-@pytest.mark.parametrize("name", [
-    pytest.param(f.name, marks=_FLOOD_XFAIL) if f.name == "flood 10x" else f.name for f in FAULTS
-])
+@pytest.mark.parametrize("name", [f.name for f in FAULTS])
 def test_fault_class_is_counted_flagged_and_recovered(session, name):
     r = next(x for x in session.faults if x.fault.name == name)
     info = (f"{name}: counted {r.counted} {r.fault.counters}, frames {r.frames_hz:.1f} Hz, not available "

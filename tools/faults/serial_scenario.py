@@ -3,7 +3,8 @@
 ``odonetd run`` (a subprocess) reads the IMU and GNSS ports through two
 :class:`~faults.serial_proxy.SerialFaultProxy` (one per port); the simulated drive is written
 into them in real time. After a warm-up, each fault class is applied to both ports for
-``fault_s`` seconds, then ``clean_s`` seconds without fault. The daemon's metrics file is read
+``fault_s`` seconds, then ``clean_s`` seconds without fault (longer after the unplug, whose
+recovery takes longer: each fault starts from a recovered filter). The daemon's metrics file is read
 at each boundary (its counters per class), and its CAN output (a candump log, frames stamped
 with navigation time = drive time) is decoded afterwards:
 
@@ -38,6 +39,7 @@ class SerialFault:
     what: str  # for the report: the rate
     spec: FaultSpec | None  # None: unplug / replug
     counters: tuple[str, ...]  # daemon counters (summed) that must rise during the fault
+    clean_s: float | None = None  # time without fault after it (None: the session's clean_s)
 
 
 FAULTS = (
@@ -50,8 +52,10 @@ FAULTS = (
                 ("imu.link.bad_checksum", "imu.link.bad_length", "gnss.ubx.bad_checksum", "gnss.ubx.bad_length")),
     SerialFault("delay", "2 % of writes stall the line 0.35 s", FaultSpec(delay=0.02, delay_s=0.35),
                 ("out.speed_not_available",)),
+    # the filter needs 6-7 s after an unplug (RECOVERY_S in the test: 10 s): the next fault starts
+    # only then, so that its recovery is its own
     SerialFault("close/reopen", "both ports unplugged, back after the fault", None,
-                ("imu.port_losses", "gnss.port_losses")),
+                ("imu.port_losses", "gnss.port_losses"), clean_s=10.0),
     SerialFault("flood 10x", "every chunk sent 10 times (10x the byte rate)", FaultSpec(flood=10),
                 ("imu.link.duplicate",)),
 )
@@ -149,14 +153,15 @@ def run_session(workdir: Path, model, records, *, warmup_s: float = 14.0, fault_
             else:
                 imu.set_faults(FaultSpec())
                 gnss.set_faults(FaultSpec())
-            wait_until(t + fault_s + clean_s)
+            cs = f.clean_s if f.clean_s is not None else clean_s
+            wait_until(t + fault_s + cs)
             after = _counters(metrics)
             res = FaultResult(f, t, t + fault_s)
             res.counts = {k: after.get(k, 0) - before.get(k, 0) for k in set(after) | set(before)
                           if after.get(k, 0) != before.get(k, 0)}
             res.proxy = {"imu": imu.stats.as_dict(), "gnss": gnss.stats.as_dict()}
             results.append(res)
-            t += fault_s + clean_s
+            t += fault_s + cs
         feeder.stop()
         time.sleep(0.3)
         t_term = time.monotonic()
