@@ -41,13 +41,13 @@ sys.path.insert(0, str(REPO / "tools"))
 from odonetd.config import config_from_mapping  # noqa: E402
 from odonetd.core import CoreSample, ProcessingCore, load_model  # noqa: E402
 from odonetd.data.drive import Drive, load_drive  # noqa: E402
+from odonetd.evaluation.runner import lever_arms_from_meta  # noqa: E402
 from odonetd.io.drive_stream import drive_stream  # noqa: E402
 from odonetd.io.replay import replay_records  # noqa: E402
 from odonetd.nav.mounting import estimate_mounting, gnss_velocity  # noqa: E402
 from odonetd.recorder import Record  # noqa: E402
 from odonetd.speed.labels import LabelStore  # noqa: E402
 
-LEVER_ARMS = {"gnssimu_drive0708a": {"gnss_antenna_v_m": [0.0, -0.05, 0.0]}}  # as tests/daemon/test_e2e_drives.py
 FILES = ("odonet.onnx", "odonet.json", "odonet.pt")
 
 
@@ -59,8 +59,10 @@ def box_config(drive: Drive, model_dir: Path, before_s: float, labels_dir: Path 
     est = estimate_mounting(imu.t_s[ii], imu.omega_ib_b[ii], imu.f_ib_b[ii], g.t_s[gi], v, llh_gnss=g.llh_rad[gi])
     nav = {"imu": {"sample_convention": "average"},
            "mounting": {"euler_deg": np.degrees(est.euler_bv).tolist(), "status": "coarse"}}
-    if drive.name in LEVER_ARMS:
-        nav["lever_arms"] = LEVER_ARMS[drive.name]
+    antenna_v, wheel_v, _ = lever_arms_from_meta(drive.meta)  # what meta.yaml states, as the evaluation does
+    lever = {k: v.tolist() for k, v in (("gnss_antenna_v_m", antenna_v), ("wheel_point_v_m", wheel_v)) if v is not None}
+    if lever:
+        nav["lever_arms"] = lever
     speed = {"model": {"onnx_path": str(model_dir / "odonet.onnx"), "card_path": str(model_dir / "odonet.json")}}
     if labels_dir is not None:
         speed["label_store"] = {"enabled": True, "directory": str(labels_dir), "dtype": "float32"}
