@@ -245,6 +245,18 @@ nav:
     # drive the outage speed RMSE is 1.38 m/s with 'always', 1.02 with 'auto' and 'never') [one of
     # auto, always, never]
     pseudo_calibration_in_outages: auto
+    # without a usable fix, the network's error beyond the calibration in use is a first-order
+    # Gauss-Markov process with this correlation time, started at zero when the fixes stop and
+    # estimated with the navigation states (the INS velocity GNSS left, NHC in turns, ZUPT),
+    # riding in the offset state; the learned offset is restored when fixes return. 0 = off (the
+    # network speed taken as white noise around the calibration). The network's errors are
+    # correlated over 4-10 s (odonetd/speed/config.py pseudo_odo_sd_mps); issue 6, 60 s outages,
+    # leave-one-drive-out models, tau/sd: off 19.3 m, 5/0.3 17.0, 10/0.15 17.5, 10/0.3 18.1,
+    # 10/0.6 20.5, 20/0.3 20.6, 5/0.6 19.0 (NHC only 31.4); on the unseen WID drives alone off
+    # 19.4 m, 5/0.3 13.2 [s; range 0.0 .. 3600.0]
+    outage_error_tau_s: 5.0
+    # steady-state std of that outage error (see outage_error_tau_s) [m/s; range 0.001 .. 10.0]
+    outage_error_sd_mps: 0.3
     # 'auto': the calibration is judged by how well the scale/offset of this long ago predict the
     # error now [s; range 1.0 .. 3600.0]
     calibration_check_lag_s: 30.0
@@ -454,8 +466,10 @@ speed:
   # leave-one-drive-out models, without the scale/offset in the outage
   # (nav.odometer.pseudo_calibration_in_outages never, or auto, which measured the same): RMS 0.5
   # -> 44.9 m, 1 -> 19.6, 2 -> 17.4, 3 -> 16.7, 4 -> 16.4, 6 -> 16.8, 8 -> 17.8, 20 -> 23.7 (NHC
-  # only 31.4); above 2 the all-GNSS bus speed gets worse where fixes drop out (wid_trial06 0.57
-  # -> 0.59 m/s) [m/s; range 0.01 .. 100.0]
+  # only 31.4), measured before the outage error model (nav.odometer.outage_error_tau_s, which
+  # takes the correlated part of the error as a Gauss-Markov state); above 2 the all-GNSS bus
+  # speed gets worse where fixes drop out (wid_trial06 0.57 -> 0.59 m/s) [m/s; range 0.01 ..
+  # 100.0]
   pseudo_odo_sd_mps: 2.0
   # the navigator's pseudo-odometer measurement: the post-filtered speed (filtered) or the
   # network's raw output (raw; the navigator's own strapdown then does what kalman_imu does, and

@@ -141,6 +141,19 @@ class OdometerConfig:
         "test_pseudo_calibration_in_outages.py, where 'auto' applies it; on the demo drive the outage speed "
         "RMSE is 1.38 m/s with 'always', 1.02 with 'auto' and 'never')",
     )
+    outage_error_tau_s: float = param(
+        5.0, lo=0.0, hi=3600.0, unit="s",
+        doc="without a usable fix, the network's error beyond the calibration in use is a first-order Gauss-Markov "
+        "process with this correlation time, started at zero when the fixes stop and estimated with the navigation "
+        "states (the INS velocity GNSS left, NHC in turns, ZUPT), riding in the offset state; the learned offset "
+        "is restored when fixes return. 0 = off (the network speed taken as white noise around the calibration). "
+        "The network's errors are correlated over 4-10 s (odonetd/speed/config.py pseudo_odo_sd_mps); issue 6, "
+        "60 s outages, leave-one-drive-out models, tau/sd: off 19.3 m, 5/0.3 17.0, 10/0.15 17.5, 10/0.3 18.1, "
+        "10/0.6 20.5, 20/0.3 20.6, 5/0.6 19.0 (NHC only 31.4); on the unseen WID drives alone off 19.4 m, 5/0.3 13.2",
+    )
+    outage_error_sd_mps: float = param(
+        0.3, lo=1e-3, hi=10.0, unit="m/s", doc="steady-state std of that outage error (see outage_error_tau_s)"
+    )
     calibration_check_lag_s: float = param(
         30.0, lo=1.0, hi=3600.0, unit="s",
         doc="'auto': the calibration is judged by how well the scale/offset of this long ago predict the error now",

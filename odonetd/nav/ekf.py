@@ -182,6 +182,16 @@ class Ekf:
     def add_noise(self, var: Array) -> None:
         self.P.flat[self._diag] += var
 
+    def markov_step(self, i: int, phi: float, sd: float) -> None:
+        """Propagate error state ``i`` as a first-order Gauss-Markov process uncoupled from the other
+        states' dynamics: ``x -> phi x + w``, ``phi = exp(-dt / tau)``, ``E[w^2] = sd^2 (1 - phi^2)``
+        (Brown & Hwang, first-order Gauss-Markov process, discrete model): row and column ``i`` of P
+        scale by ``phi``, its variance gains ``sd^2 (1 - phi^2)``."""
+        P = self.P
+        P[i, :] *= phi
+        P[:, i] *= phi
+        P[i, i] += sd * sd * (1.0 - phi * phi)
+
     def update(
         self,
         y: Array,

@@ -91,13 +91,30 @@ class NavSolution:
     mounting_status: MountingStatus
     odo_scale: float
     odo_scale_sd: float
-    odo_offset_mps: float
+    odo_offset_mps: float  # the offset learned with GNSS (held in an outage)
     odo_offset_sd_mps: float
     time_since_gnss_s: float  # since the last fix used (inf if none)
     stationary: bool
+    # the network's own error estimated in a GNSS outage (odometer.outage_error_tau_s), 0 otherwise
+    outage_speed_error_mps: float = 0.0
     # consistency monitor (odonetd.nav.integrity): "inconsistent" = the covariance does not cover
     # the real error (speed to be flagged degraded), "failed" = grossly so (speed not to be used)
     integrity: IntegrityLevel = "ok"
+
+
+@dataclass
+class _OutageError:
+    """The network's error in a GNSS outage (:meth:`Navigator._outage_error_update`): where it stands
+    and what the offset state held when the fixes stopped."""
+
+    t_s: float  # time of its last Gauss-Markov step
+    calib_offset_mps: float  # the learned offset and its variance, restored when fixes return
+    calib_var: float
+    applied: bool  # the learned scale/offset are applied in this outage (then e decays to that offset)
+
+    @property
+    def mean_mps(self) -> float:
+        return self.calib_offset_mps if self.applied else 0.0
 
 
 @dataclass(frozen=True)
@@ -188,6 +205,7 @@ class Navigator:
         self._mount_src_status: MountingStatus = m.status
         self._odo_scale = 0.0
         self._odo_offset = 0.0
+        self._outage_err: _OutageError | None = None  # the network's error in an outage (odometer.outage_error_*)
         self._b_g0 = np.radians(np.array(cfg.init.gyro_bias_deg_per_s, dtype=float))
         self._b_a0 = np.array(cfg.init.accel_bias_mps2, dtype=float)
         imu = cfg.imu
@@ -225,7 +243,7 @@ class Navigator:
         q[16] = cfg.odometer.offset_rw_mps_per_sqrt_s**2
         q[17:19] = (m.rw_deg_per_sqrt_h * DEG / 60.0) ** 2
         self._q = q
-        self._held_cache: dict[tuple[bool, bool, bool], tuple[Array, Array]] = {}
+        self._held_cache: dict[tuple[bool, bool, bool, bool], tuple[Array, Array]] = {}
         self._all3 = np.ones(3, dtype=bool)
         self._zupt_vetoed = False  # the detector's standstill is contradicted by the filter's speed
         self._calib_only = np.ones(ekf.N, dtype=bool)  # held mask of the consider update: all but s, o
@@ -368,6 +386,7 @@ class Navigator:
         v_v, Hv = updates.wheel_velocity_v(st.v_n, C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
         h0 = Hv[0]
         sd = np.sqrt(np.maximum(np.diag(P), 0.0))
+        offset, outage_err = self._learned_offset(sd)
         return NavSolution(
             t_s=st.t_s,
             mode=self._mode,
@@ -389,11 +408,12 @@ class Navigator:
             mounting_status=self._mounting_status(sd),
             odo_scale=self._odo_scale,
             odo_scale_sd=float(sd[15]),
-            odo_offset_mps=self._odo_offset,
+            odo_offset_mps=offset,
             odo_offset_sd_mps=float(sd[16]),
             time_since_gnss_s=st.t_s - self._t_last_gnss,
             stationary=bool(self._stationary) and not self._zupt_vetoed,  # the switch in use
             integrity=self._integrity.level if self._integrity is not None else "ok",
+            outage_speed_error_mps=outage_err,
         )
 
     def persisted(self) -> PersistedNavState:
@@ -406,6 +426,7 @@ class Navigator:
                 self._odo_scale, self._odo_sd0[0], self._odo_offset, self._odo_sd0[1],
             )  # fmt: skip
         sd = np.sqrt(np.maximum(np.diag(self._ekf.P), 0.0))
+        offset, _ = self._learned_offset(sd)
         return PersistedNavState(
             gyro_bias_rad_s=tuple(self._state.b_g.tolist()),
             accel_bias_mps2=tuple(self._state.b_a.tolist()),
@@ -416,11 +437,20 @@ class Navigator:
             mounting_sd_rad=(float(sd[17]), float(sd[18])),
             odo_scale=self._odo_scale,
             odo_scale_sd=float(sd[15]),
-            odo_offset_mps=self._odo_offset,
+            odo_offset_mps=offset,
             odo_offset_sd_mps=float(sd[16]),
         )
 
     # ------------------------------------------------------------------------------- internals
+
+    def _learned_offset(self, sd: Array) -> tuple[float, float]:
+        """(learned offset, the network's outage error); in an outage the offset state holds the
+        error on top of the learned offset, whose std is then put into ``sd`` (modified in place)."""
+        oe = self._outage_err
+        if oe is None:
+            return self._odo_offset, 0.0
+        sd[ekf.ODO_OFFSET] = math.sqrt(max(oe.calib_var, 0.0))
+        return oe.calib_offset_mps, self._odo_offset - oe.mean_mps
 
     def _push(self, t_s: float, kind: str, payload: Any) -> None:
         self._seq += 1
@@ -457,12 +487,14 @@ class Navigator:
         """(held mask, process-noise densities) for the current situation (cached)."""
         gnss_recent = self._gnss_recent()
         aligning = self._mode is FusionMode.ALIGNING
-        key = (gnss_recent, aligning, self.cfg.mounting.online)
+        key = (gnss_recent, aligning, self.cfg.mounting.online, self._outage_err is not None)
         hit = self._held_cache.get(key)
         if hit is None:
             held = np.zeros(ekf.N, dtype=bool)
             if not gnss_recent:
                 held[15:19] = True
+                if self._outage_err is not None:
+                    held[ekf.ODO_OFFSET] = False  # the outage error (its dynamics in _outage_error_update)
             if not self.cfg.mounting.online:
                 held[17:19] = True
             if aligning:
@@ -798,7 +830,11 @@ class Navigator:
         if source == "pseudo":
             oc = self.cfg.odometer
             gnss = self._gnss_arriving()
+            if not gnss and oc.outage_error_tau_s > 0.0:
+                self._outage_error_update(v_v, Hv, speed, sigma)
+                return
             if gnss:
+                self._end_outage_error()
                 self._calib_check.add(st.t_s, speed, float(v_v[0]), self._odo_scale, self._odo_offset)
             elif oc.pseudo_calibration_in_outages == "never" or (
                 oc.pseudo_calibration_in_outages == "auto" and not self._calib_check.use_calibration()
@@ -819,6 +855,56 @@ class Navigator:
         else:
             y, H, r = updates.wheel_odometer(v_v, Hv, speed, sigma)
             self._update("wheel_odo", y, H, r)
+
+    def _calibration_applied(self) -> bool:
+        """Whether the scale/offset learned with GNSS are applied to the network speed in an outage."""
+        mode = self.cfg.odometer.pseudo_calibration_in_outages
+        return mode == "always" or (mode == "auto" and self._calib_check.use_calibration())
+
+    def _outage_error_update(self, v_v: Array, Hv: Array, speed: float, sigma: float) -> None:
+        """Pseudo-odometer update without GNSS, the network's own error ``e`` a first-order Gauss-Markov
+        process (``odometer.outage_error_tau_s`` / ``_sd_mps``) estimated with the navigation states.
+
+        ``e`` rides in the offset state on top of the calibration in use: ``speed = (1 + s) v + o + e``
+        with ``s``, ``o`` the learned scale/offset (held) where they are applied, else ``speed = v + e``.
+        It starts at zero when the fixes stop (no correlation with what GNSS left: the offset fitted
+        before is the last stretch's error, odo_calibration.py) and decays back to zero with tau; the
+        learned offset is put back by :meth:`_end_outage_error`.
+        """
+        oc = self.cfg.odometer
+        i = ekf.ODO_OFFSET
+        t = self._state.t_s
+        oe = self._outage_err
+        if oe is None:
+            applied = self._calibration_applied()
+            oe = self._outage_err = _OutageError(t, self._odo_offset, float(self._ekf.P[i, i]), applied)
+            P = self._ekf.P
+            P[i, :] = 0.0
+            P[:, i] = 0.0
+            P[i, i] = oc.outage_error_sd_mps**2
+            self._odo_offset = oe.mean_mps
+        elif t > oe.t_s:
+            phi = math.exp(-(t - oe.t_s) / oc.outage_error_tau_s)
+            self._odo_offset = oe.mean_mps + phi * (self._odo_offset - oe.mean_mps)
+            self._ekf.markov_step(i, phi, oc.outage_error_sd_mps)
+            oe.t_s = t
+        y, H, r = updates.pseudo_odometer(v_v, Hv, self._odo_scale if oe.applied else 0.0, self._odo_offset, speed, sigma)
+        if not oe.applied:
+            H[0, ekf.ODO_SCALE] = 0.0  # the scale is not part of this measurement
+        self._update("pseudo_odo", y, H, r)
+
+    def _end_outage_error(self) -> None:
+        """Fixes are back: the offset state is the learned offset again, as it was when they stopped."""
+        oe = self._outage_err
+        if oe is None:
+            return
+        self._outage_err = None
+        i = ekf.ODO_OFFSET
+        P = self._ekf.P
+        P[i, :] = 0.0
+        P[:, i] = 0.0
+        P[i, i] = oe.calib_var
+        self._odo_offset = oe.calib_offset_mps
 
     def _sample_updates(self, sample: ImuSample) -> None:
         st = self._state
@@ -1072,6 +1158,9 @@ class Navigator:
         self._t_last_gnss = sample.t_s
 
     def _start(self, sample, llh, v_n, C_bn, b_g, b_a, pos_sd, vel_sd, att_sd, sd_bg, mode) -> None:
+        if self._outage_err is not None:  # a restart in an outage: the learned offset, not the outage error
+            self._odo_offset = self._outage_err.calib_offset_mps
+            self._outage_err = None
         self._state = NavState(sample.t_s, np.array(llh, dtype=float), np.array(v_n, dtype=float), dcm_to_quat(C_bn),
                                np.array(b_g, dtype=float), np.array(b_a, dtype=float))  # fmt: skip
         self._C_bn = quat_to_dcm(self._state.q_bn)

@@ -74,8 +74,9 @@ class SpeedConfig:
         "so a white-noise std of a few times that). Issue 6, 60 s outages, leave-one-drive-out models, without the "
         "scale/offset in the outage (nav.odometer.pseudo_calibration_in_outages never, or auto, which measured the "
         "same): RMS 0.5 -> 44.9 m, 1 -> 19.6, 2 -> 17.4, 3 -> 16.7, 4 -> 16.4, 6 -> 16.8, 8 -> 17.8, 20 -> 23.7 "
-        "(NHC only 31.4); above 2 the all-GNSS bus speed gets worse where fixes drop out (wid_trial06 0.57 -> "
-        "0.59 m/s)",
+        "(NHC only 31.4), measured before the outage error model (nav.odometer.outage_error_tau_s, which takes the "
+        "correlated part of the error as a Gauss-Markov state); above 2 the all-GNSS bus speed gets worse where fixes "
+        "drop out (wid_trial06 0.57 -> 0.59 m/s)",
     )
     pseudo_odo_input: Literal["filtered", "raw"] = param(
         "filtered",

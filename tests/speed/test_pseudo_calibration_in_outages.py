@@ -13,7 +13,9 @@ calibration is what makes the speed right. Simulated (a 30 s outage at 50 s), th
 
 "auto" (default) must choose like the better of the two in the "stable" and "segments" cases: the
 calibration of 30 s earlier predicts a stable error and fails on a segment-long one
-(:mod:`odonetd.nav.odo_calibration`).
+(:mod:`odonetd.nav.odo_calibration`). These run without the outage error model
+(``outage_error_tau_s = 0``); the last tests are about that model: in the outage the network's
+remaining error is estimated from the INS velocity the fixes left (a Gauss-Markov state).
 """
 
 from __future__ import annotations
@@ -46,14 +48,14 @@ def _error(kind: str, t: float) -> float:
     return OFFSET_BEFORE if int(t // 8.0) % 2 == 0 else -OFFSET_BEFORE  # "segments"
 
 
-def _run(res, apply_in_outages: str, kind: str = "jump"):
+def _run(res, apply_in_outages: str, kind: str = "jump", outage_error_tau_s: float = 0.0, probe=None):
     la = res.lever_arms
     cfg = NavConfig(
         lever_arms=LeverArmConfig(gnss_antenna_v_m=la.antenna_from_imu_v, wheel_point_v_m=tuple(-np.asarray(la.imu_from_axle_v))),
         mounting=MountingConfig(euler_deg=tuple(np.degrees(dcm_to_euler(res.C_bv))), status="coarse"),
         # the check's lag and evidence shortened to fit the 45 s of driving before this outage
         odometer=OdometerConfig(pseudo_calibration_in_outages=apply_in_outages, calibration_check_lag_s=10.0,
-                                calibration_check_min_s=10.0),
+                                calibration_check_min_s=10.0, outage_error_tau_s=outage_error_tau_s),
     )
     nav = Navigator(cfg)
     t, W, F, v = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b, res.truth.speed_mps
@@ -74,6 +76,8 @@ def _run(res, apply_in_outages: str, kind: str = "jump"):
             speed_err.append(s.speed_mps - v[k])
         if abs(t[k] - (A - 0.02)) < 0.011:
             offsets.append(s.odo_offset_mps + s.odo_scale * v[k])
+        if probe is not None:
+            probe(t[k], nav)
     return float(np.mean(speed_err)), offsets[0]
 
 
@@ -95,6 +99,51 @@ def test_auto_applies_a_calibration_that_predicts_and_not_one_that_does_not(sim)
     assert abs(stable["always"]) < 0.3 < abs(stable["never"])  # the setting matters in this case
     assert stable["auto"] == pytest.approx(stable["always"], abs=1e-9)
     assert segments["auto"] == pytest.approx(segments["never"], abs=1e-9)
+
+
+def test_outage_error_model_catches_the_error_the_fixes_left(sim):
+    """'never' takes the network as it is in the outage; with the outage error model the filter sees,
+    from the velocity GNSS left it, that the network reads high, and keeps it out of the speed."""
+    white = _run(sim, "never", "stable", outage_error_tau_s=0.0)[0]
+    markov = _run(sim, "never", "stable", outage_error_tau_s=5.0)[0]
+    print(f"\nstable +0.8 m/s network error, mean speed error in the outage: white {white:+.2f}, Gauss-Markov {markov:+.2f}")
+    assert white > 0.5  # the whole error goes into the speed without the model
+    assert abs(markov) < 0.5 * white
+
+
+def test_outage_error_model_starts_at_zero_not_at_the_last_stretch(sim):
+    """The error learned before the outage ('jump': gone when the outage starts) is not carried in."""
+    bias, _ = _run(sim, "never", "jump", outage_error_tau_s=5.0)
+    print(f"\nnetwork right inside the outage, mean speed error there with the model: {bias:+.2f} m/s")
+    assert abs(bias) < 0.2
+
+
+def test_learned_offset_is_restored_and_persisted_across_the_outage(sim):
+    """Inside the outage the offset state holds the network's current error (the solution reports it
+    apart); the offset reported, persisted, and held once the fixes are back is the one learned with GNSS."""
+    seen: dict[str, float] = {}
+
+    def probe(t: float, nav: Navigator) -> None:
+        s = nav.solution
+        if s is None or not s.initialised:
+            return
+        if abs(t - (A - 0.02)) < 0.011:
+            seen["before"] = s.odo_offset_mps
+        if abs(t - (A + L - 1.0)) < 0.011:
+            seen["inside"] = s.odo_offset_mps
+            seen["inside_error"] = s.outage_speed_error_mps
+            seen["inside_persisted"] = nav.persisted().odo_offset_mps
+        if abs(t - (A + L + 1.5)) < 0.011:
+            seen["after"] = s.odo_offset_mps
+
+    _run(sim, "never", "stable", outage_error_tau_s=5.0, probe=probe)
+    print(f"\noffset state: {seen}")
+    assert seen["before"] == pytest.approx(OFFSET_BEFORE, abs=0.3)
+    # (the learned offset is still updated up to hold_after_gnss_s after the last fix)
+    assert seen["inside"] == pytest.approx(seen["before"], abs=0.01)
+    assert seen["inside_persisted"] == seen["inside"]
+    assert abs(seen["inside_error"]) > 0.05  # the state held the outage error meanwhile
+    assert seen["after"] == pytest.approx(seen["before"], abs=0.1)  # back, then tracked with GNSS again
 
 
 class _Ramp:
