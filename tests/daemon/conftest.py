@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daemon_helpers import with_model
+
 from odonetd.config import Config, config_from_mapping
 from odonetd.params import to_mapping
 
@@ -36,14 +38,6 @@ def make_tiny_model(folder: Path) -> tuple[Path, Path]:
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory) -> tuple[Path, Path]:
     return make_tiny_model(tmp_path_factory.mktemp("model"))
-
-
-def with_model(cfg_map: dict, onnx_path: Path, card_path: Path) -> dict:
-    cfg_map = dict(cfg_map)
-    speed = dict(cfg_map.get("speed", {}))
-    speed["model"] = {**speed.get("model", {}), "onnx_path": str(onnx_path), "card_path": str(card_path)}
-    cfg_map["speed"] = speed
-    return cfg_map
 
 
 @pytest.fixture()

@@ -20,7 +20,7 @@ from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG, O
 from odonetd.io.drive_stream import DEFAULT_GPS0_S, StreamRecord, drive_fixes
 from odonetd.recorder import read_recording
 
-from conftest import with_model
+from daemon_helpers import with_model
 
 GPS0 = DEFAULT_GPS0_S
 

@@ -28,7 +28,7 @@ from odonetd.persist import load_state
 from odonetd.recorder import read_recording
 from odonetd.speed.labels import load_store
 
-from conftest import with_model
+from daemon_helpers import with_model
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -14,7 +14,7 @@ from odonetd.daemon import Daemon
 from odonetd.io.notify import SystemdNotifier
 from odonetd.persist import save_state
 
-from conftest import with_model
+from daemon_helpers import with_model
 
 REPO = Path(__file__).resolve().parents[2]
 

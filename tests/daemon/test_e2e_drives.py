@@ -29,7 +29,7 @@ from odonetd.io.replay import replay_records
 from odonetd.nav.mounting import estimate_mounting, gnss_velocity
 from odonetd.recorder import Record
 
-from conftest import with_model
+from daemon_helpers import with_model
 
 DBC = Path(__file__).resolve().parents[2] / "firmware_protocol" / "odonetd.dbc"
 LEVER_ARMS = {"gnssimu_drive0708a": {"gnss_antenna_v_m": [0.0, -0.05, 0.0]}}

@@ -18,7 +18,7 @@ from odonetd.config import config_from_mapping
 from odonetd.daemon import READY_RETRY_S, Daemon
 from odonetd.io.notify import SystemdNotifier
 
-from conftest import with_model
+from daemon_helpers import with_model
 
 
 def _pty() -> tuple[int, str]:

@@ -25,7 +25,7 @@ from odonetd.daemon import Daemon
 from odonetd.gnss.ubx_stream import UbxFramer, UbxStream
 from odonetd.io.notify import SystemdNotifier
 
-from conftest import with_model
+from daemon_helpers import with_model
 from test_daemon import FEEDER, make_pty, schedule
 
 SECONDS = 32.0
