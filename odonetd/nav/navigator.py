@@ -23,6 +23,12 @@ Initialisation (Groves 2013, 5.6; "aligning" = levelled, heading unknown):
   gravity, and the vehicle's forward axis against the GNSS velocity direction.
 Where the fixes carry no velocity (WID drives) it is derived from positions ``init.course_baseline_s``
 apart.
+
+The learned pseudo-odometer (``speed = (1 + s) v + o`` with scale and offset states): while fixes come
+in, only s and o are corrected by it (a consider update: GNSS carries the velocity); in an outage
+the speed is used with the network's own error as a first-order Gauss-Markov state riding in the
+offset state (:meth:`Navigator._outage_error_update`), started at zero when the fixes stop, with
+o (and s, where ``odometer.pseudo_calibration_in_outages`` applies them) kept aside and restored.
 """
 
 from __future__ import annotations
