@@ -26,13 +26,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import pickle
 import signal
 import subprocess
 import sys
 import tempfile
 import time
-import tty
 from pathlib import Path
 
 import numpy as np
@@ -46,18 +44,8 @@ from odonetd.core import ProcessingCore, load_model  # noqa: E402
 from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG, ensure_demo_drive  # noqa: E402
 from odonetd.recorder import read_recording  # noqa: E402
 
-FEEDER = r"""
-import os, pickle, sys, time
-sched = pickle.load(open(sys.argv[1], "rb"))
-fds = {"imu": int(sys.argv[2]), "gnss": int(sys.argv[3])}
-t0 = time.monotonic()
-for t, src, data in sched:
-    d = t - (time.monotonic() - t0)
-    if d > 0:
-        time.sleep(d)
-    os.write(fds[src], data)
-"""
-
+sys.path.insert(0, str(REPO / "tools"))
+from faults.pty_feed import FEEDER, make_pty, write_schedule  # noqa: E402
 
 def cfg_mapping(onnx: Path, card: Path) -> dict:
     return {
@@ -110,10 +98,7 @@ def bench_realtime(records, onnx: Path, card: Path, seconds: float) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="odonetd-bench-"))
     ptys = {}
     for name in ("imu", "gnss"):
-        m, s = os.openpty()
-        tty.setraw(m)
-        ptys[name] = (m, os.ttyname(s))
-        os.close(s)
+        ptys[name] = make_pty()
     m = cfg_mapping(onnx, card)
     m.update({
         "inputs": {"imu": {"port": ptys["imu"][1], "idle_reopen_s": 0.0}, "gnss": {"port": ptys["gnss"][1], "idle_reopen_s": 0.0}},
@@ -128,7 +113,7 @@ def bench_realtime(records, onnx: Path, card: Path, seconds: float) -> dict:
     t_first = recs[0].t_rx
     sched = [(r.t_rx - t_first, r.source, r.payload) for r in recs if r.t_rx - t_first <= seconds]
     sched_file = tmp / "sched.pkl"
-    pickle.dump(sched, open(sched_file, "wb"))
+    write_schedule(sched_file, sched)
     t_start = time.monotonic()
     d = subprocess.Popen([sys.executable, "-m", "odonetd", "run", "--config", str(cfg_path)], cwd=tmp,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

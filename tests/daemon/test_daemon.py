@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import signal
 import socket
 import subprocess
 import sys
 import time
-import tty
 from pathlib import Path
 
 import can
@@ -28,30 +26,9 @@ from odonetd.persist import load_state
 from odonetd.recorder import read_recording
 from odonetd.speed.labels import load_store
 
-from daemon_helpers import with_model
+from daemon_helpers import FEEDER, make_pty, with_model, write_schedule
 
 REPO = Path(__file__).resolve().parents[2]
-
-FEEDER = r"""
-import os, pickle, sys, time
-sched = pickle.load(open(sys.argv[1], "rb"))
-fds = {"imu": int(sys.argv[2]), "gnss": int(sys.argv[3])}
-t0 = time.monotonic()
-for t, src, data in sched:
-    d = t - (time.monotonic() - t0)
-    if d > 0:
-        time.sleep(d)
-    os.write(fds[src], data)
-"""
-
-
-def make_pty():
-    m, s = os.openpty()
-    tty.setraw(m)
-    name = os.ttyname(s)
-    os.close(s)
-    return m, name
-
 
 def daemon_config(tmp_path: Path, tiny_model, imu_port: str, gnss_port: str, **extra) -> Path:
     from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG
@@ -125,7 +102,7 @@ def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_mode
     notify = NotifyListener(tmp_path / "notify.sock")
     env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), WATCHDOG_USEC="1000000")
     sched_file = tmp_path / "sched.pkl"
-    pickle.dump(schedule(sim_drive[1], 22.0), open(sched_file, "wb"))  # the filter is GNSS-aided from ~15 s
+    write_schedule(sched_file, schedule(sim_drive[1], 22.0))  # the filter is GNSS-aided from ~15 s
     d = subprocess.Popen([sys.executable, "-m", "odonetd", "run", "--config", str(cfg)], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
     try:

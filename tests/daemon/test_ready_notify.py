@@ -11,27 +11,18 @@ import asyncio
 import os
 import socket
 import time
-import tty
 import uuid
 
 from odonetd.config import config_from_mapping
 from odonetd.daemon import READY_RETRY_S, Daemon
 from odonetd.io.notify import SystemdNotifier
 
-from daemon_helpers import with_model
-
-
-def _pty() -> tuple[int, str]:
-    m, s = os.openpty()
-    tty.setraw(m)
-    name = os.ttyname(s)
-    os.close(s)
-    return m, name
+from daemon_helpers import make_pty, with_model
 
 
 def test_a_ready_that_could_not_be_sent_is_sent_again(tmp_path, tiny_model):
-    imu_m, imu_port = _pty()
-    gnss_m, gnss_port = _pty()
+    imu_m, imu_port = make_pty()
+    gnss_m, gnss_port = make_pty()
     cfg = config_from_mapping(with_model({
         "inputs": {"imu": {"port": imu_port, "idle_reopen_s": 0.0}, "gnss": {"port": gnss_port, "idle_reopen_s": 0.0}},
         "output": {"interface": "virtual", "channel": f"ready-{uuid.uuid4().hex[:8]}"},

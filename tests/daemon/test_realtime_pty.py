@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import pickle
 import sys
 import uuid
 
@@ -26,7 +25,8 @@ from odonetd.gnss.ubx_stream import UbxFramer, UbxStream
 from odonetd.io.notify import SystemdNotifier
 
 from daemon_helpers import with_model
-from test_daemon import FEEDER, make_pty, schedule
+from daemon_helpers import FEEDER, make_pty, write_schedule
+from test_daemon import schedule
 
 SECONDS = 32.0
 
@@ -67,7 +67,7 @@ def test_32_s_real_time_on_ptys(tmp_path, tiny_model, sim_drive, ubx_dir):
     gnss = ubx_schedule(ubx_dir / "gnssimu-walk0827-rtk.ubx", SECONDS)
     sched = sorted(imu + gnss, key=lambda e: e[0])
     sched_file = tmp_path / "sched.pkl"
-    pickle.dump(sched, open(sched_file, "wb"))
+    write_schedule(sched_file, sched)
     n_imu_samples = sum(1 for _, s, d in imu if s == "imu" and d[3] == 0x01)
     n_imu_frames = sum(1 for _, s, _ in imu if s == "imu")
     n_ubx = len(UbxFramer().feed(b"".join(d for _, s, d in gnss)))
