@@ -842,9 +842,7 @@ class Navigator:
             if gnss:
                 self._end_outage_error()
                 self._calib_check.add(st.t_s, speed, float(v_v[0]), self._odo_scale, self._odo_offset)
-            elif oc.pseudo_calibration_in_outages == "never" or (
-                oc.pseudo_calibration_in_outages == "auto" and not self._calib_check.use_calibration()
-            ):
+            elif not self._calibration_applied():
                 # without fixes the network speed is used as it is: the scale/offset fitted to the last
                 # minute(s) are then its segment-long errors, not a calibration (odo_calibration.py)
                 y, H, r = updates.wheel_odometer(v_v, Hv, speed, sigma)
