@@ -47,6 +47,7 @@ from odonetd.recorder import read_recording  # noqa: E402
 sys.path.insert(0, str(REPO / "tools"))
 from faults.pty_feed import FEEDER, make_pty, write_schedule  # noqa: E402
 
+
 def cfg_mapping(onnx: Path, card: Path) -> dict:
     return {
         "speed": {"model": {"onnx_path": str(onnx), "card_path": str(card)}},
