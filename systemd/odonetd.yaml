@@ -251,9 +251,10 @@ nav:
     # riding in the offset state; the learned offset is restored when fixes return. 0 = off (the
     # network speed taken as white noise around the calibration). The network's errors are
     # correlated over 4-10 s (odonetd/speed/config.py pseudo_odo_sd_mps); issue 6, 60 s outages,
-    # leave-one-drive-out models, tau/sd: off 19.3 m, 5/0.3 17.0, 10/0.15 17.5, 10/0.3 18.1,
-    # 10/0.6 20.5, 20/0.3 20.6, 5/0.6 19.0 (NHC only 31.4); on the unseen WID drives alone off
-    # 19.4 m, 5/0.3 13.2 [s; range 0.0 .. 3600.0]
+    # leave-one-drive-out models (--model-per-drive), RMS of the max error, tau/sd: off 19.3 m,
+    # 3/0.3 17.0, 5/0.3 17.1, 8/0.2 17.2, 10/0.15 17.6, 10/0.3 18.5, 5/0.5 19.0, 5/0.6 20.1,
+    # 20/0.3 21.3, 10/0.6 22.4 (NHC only 31.4); on the five unseen WID outages alone off 19.4 m,
+    # 3/0.3 14.9, 5/0.3 13.9 [s; range 0.0 .. 3600.0]
     outage_error_tau_s: 5.0
     # steady-state std of that outage error (see outage_error_tau_s) [m/s; range 0.001 .. 10.0]
     outage_error_sd_mps: 0.3
@@ -463,13 +464,12 @@ speed:
   # std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white
   # noise; the paper's 0.3 is not what this model reaches on unseen drives: filtered RMSE 0.8 m/s,
   # correlated over 4-10 s, so a white-noise std of a few times that). Issue 6, 60 s outages,
-  # leave-one-drive-out models, without the scale/offset in the outage
-  # (nav.odometer.pseudo_calibration_in_outages never, or auto, which measured the same): RMS 0.5
-  # -> 44.9 m, 1 -> 19.6, 2 -> 17.4, 3 -> 16.7, 4 -> 16.4, 6 -> 16.8, 8 -> 17.8, 20 -> 23.7 (NHC
-  # only 31.4), measured before the outage error model (nav.odometer.outage_error_tau_s, which
-  # takes the correlated part of the error as a Gauss-Markov state); above 2 the all-GNSS bus
-  # speed gets worse where fixes drop out (wid_trial06 0.57 -> 0.59 m/s) [m/s; range 0.01 ..
-  # 100.0]
+  # leave-one-drive-out models (--model-per-drive out/odonet_eval_c/models), RMS of the max error:
+  # with the outage error model (nav.odometer.outage_error_tau_s 5 s, which takes the correlated
+  # part as a Gauss-Markov state) 1 -> 17.2 m, 1.5 -> 17.1, 2 -> 17.1, 3 -> 17.1; without it (tau
+  # 0) 0.5 -> 23.6, 1 -> 21.0, 2 -> 19.3, 3 -> 18.5, 4 -> 17.9, 6 -> 17.3, 8 -> 17.7, 20 -> 23.5
+  # (NHC only 31.4); above 2 the all-GNSS bus speed gets worse where fixes drop out (wid_trial06
+  # 0.57 -> 0.59 m/s, measured without the model) [m/s; range 0.01 .. 100.0]
   pseudo_odo_sd_mps: 2.0
   # the navigator's pseudo-odometer measurement: the post-filtered speed (filtered) or the
   # network's raw output (raw; the navigator's own strapdown then does what kalman_imu does, and

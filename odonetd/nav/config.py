@@ -148,8 +148,9 @@ class OdometerConfig:
         "states (the INS velocity GNSS left, NHC in turns, ZUPT), riding in the offset state; the learned offset "
         "is restored when fixes return. 0 = off (the network speed taken as white noise around the calibration). "
         "The network's errors are correlated over 4-10 s (odonetd/speed/config.py pseudo_odo_sd_mps); issue 6, "
-        "60 s outages, leave-one-drive-out models, tau/sd: off 19.3 m, 5/0.3 17.0, 10/0.15 17.5, 10/0.3 18.1, "
-        "10/0.6 20.5, 20/0.3 20.6, 5/0.6 19.0 (NHC only 31.4); on the unseen WID drives alone off 19.4 m, 5/0.3 13.2",
+        "60 s outages, leave-one-drive-out models (--model-per-drive), RMS of the max error, tau/sd: off 19.3 m, "
+        "3/0.3 17.0, 5/0.3 17.1, 8/0.2 17.2, 10/0.15 17.6, 10/0.3 18.5, 5/0.5 19.0, 5/0.6 20.1, 20/0.3 21.3, "
+        "10/0.6 22.4 (NHC only 31.4); on the five unseen WID outages alone off 19.4 m, 3/0.3 14.9, 5/0.3 13.9",
     )
     outage_error_sd_mps: float = param(
         0.3, lo=1e-3, hi=10.0, unit="m/s", doc="steady-state std of that outage error (see outage_error_tau_s)"

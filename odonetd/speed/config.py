@@ -71,12 +71,12 @@ class SpeedConfig:
         2.0, lo=0.01, hi=100.0, unit="m/s",
         doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise; the "
         "paper's 0.3 is not what this model reaches on unseen drives: filtered RMSE 0.8 m/s, correlated over 4-10 s, "
-        "so a white-noise std of a few times that). Issue 6, 60 s outages, leave-one-drive-out models, without the "
-        "scale/offset in the outage (nav.odometer.pseudo_calibration_in_outages never, or auto, which measured the "
-        "same): RMS 0.5 -> 44.9 m, 1 -> 19.6, 2 -> 17.4, 3 -> 16.7, 4 -> 16.4, 6 -> 16.8, 8 -> 17.8, 20 -> 23.7 "
-        "(NHC only 31.4), measured before the outage error model (nav.odometer.outage_error_tau_s, which takes the "
-        "correlated part of the error as a Gauss-Markov state); above 2 the all-GNSS bus speed gets worse where fixes "
-        "drop out (wid_trial06 0.57 -> 0.59 m/s)",
+        "so a white-noise std of a few times that). Issue 6, 60 s outages, leave-one-drive-out models "
+        "(--model-per-drive out/odonet_eval_c/models), RMS of the max error: with the outage error model "
+        "(nav.odometer.outage_error_tau_s 5 s, which takes the correlated part as a Gauss-Markov state) 1 -> 17.2 m, "
+        "1.5 -> 17.1, 2 -> 17.1, 3 -> 17.1; without it (tau 0) 0.5 -> 23.6, 1 -> 21.0, 2 -> 19.3, 3 -> 18.5, "
+        "4 -> 17.9, 6 -> 17.3, 8 -> 17.7, 20 -> 23.5 (NHC only 31.4); above 2 the all-GNSS bus speed gets worse "
+        "where fixes drop out (wid_trial06 0.57 -> 0.59 m/s, measured without the model)",
     )
     pseudo_odo_input: Literal["filtered", "raw"] = param(
         "filtered",
