@@ -11,7 +11,9 @@ Pipeline, per input (the numbers are the order of the steps):
 IMU bytes -> (1) :class:`firmware_protocol.imu_link.FrameDecoder` -> IMU_SAMPLE / PPS_SYNC /
 DEVICE_INFO -> (2) :class:`odonetd.timesync.TimeSync` maps the firmware clock to GPS time ->
 (3) the navigator (:class:`odonetd.nav.navigator.Navigator`) propagates the INS at the IMU rate
-and applies what is due (GNSS, NHC, pseudo-odometer, ZUPT/ZARU, with gating) -> (4) the sample is
+and applies what is due (GNSS, NHC, pseudo-odometer, ZUPT/ZARU, with gating) -> (3b) the raw sample
+and the navigator's speed track go to the wheel-rotation line (:class:`odonetd.speed.wheel_line.WheelLine`),
+whose speed, when it makes one (GNSS out, the line found), goes to the navigator -> (4) the sample is
 cleaned with the filter's current biases and mounting (:func:`odonetd.speed.cleaning.compensate`)
 -> (4b) with ``speed.label_store`` on, the cleaned sample goes to the label store with the
 filter's forward speed as label while it is GNSS-aided (:meth:`ProcessingCore._offer_label`)
@@ -58,7 +60,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -76,6 +78,7 @@ from odonetd.io.can_output import OutFrame
 from odonetd.nav.navigator import FusionMode, Navigator, NavSolution, PersistedNavState
 from odonetd.speed.cleaning import compensate
 from odonetd.speed.pseudo_odometer import PseudoOdometer, PseudoOdoOutput
+from odonetd.speed.wheel_line import WheelLine
 from odonetd.timesync import COARSE, GOOD_STATES, SYNCED, TimeSync
 
 log = logging.getLogger("odonetd.core")
@@ -203,6 +206,7 @@ class _Counters:
     pvt_rx: dict = field(default_factory=dict)
     prev_raw: np.ndarray | None = None  # last IMU sample (6 values), for the stuck-axis test
     same_run: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=int))  # repeats per axis
+    wheel_line_t: float = -math.inf  # time of the wheel line's last measurement
 
 
 class ProcessingCore:
@@ -247,6 +251,9 @@ class ProcessingCore:
         self.fixes = UbxFixAssembler()
         self.time = TimeSync(cfg.time)
         self.pseudo = PseudoOdometer(self.model, cfg.speed) if self.model is not None else None
+        wl = cfg.speed.wheel_line
+        k0 = saved.wheel_line_k_hz_per_mps if saved is not None else 0.0  # learned on earlier drives of this car
+        self.wheel_line = WheelLine(wl, cfg.speed.model.sample_rate_hz, k0) if wl.enabled else None
         self.nav = Navigator(cfg.nav, initial=saved)
         self.nav_running = False
         self._c = _Counters()
@@ -267,10 +274,12 @@ class ProcessingCore:
         self.health.set_state("nav", "waiting for time sync")
 
     def persisted_state(self) -> PersistedNavState:
-        """What to save now: the running filter's estimate, else what it started from."""
-        if self.nav_running or self._saved is None:
-            return self.nav.persisted()
-        return self._saved
+        """What to save now: the running filter's estimate, else what it started from; with the
+        wheel line's k, where it knows one."""
+        state = self.nav.persisted() if self.nav_running or self._saved is None else self._saved
+        if self.wheel_line is not None and self.wheel_line.k_known:
+            state = replace(state, wheel_line_k_hz_per_mps=self.wheel_line.k_hz_per_mps)
+        return state
 
     def persisted(self) -> dict:
         return self.persisted_state().to_dict()
@@ -288,6 +297,8 @@ class ProcessingCore:
             self.health.set_state("nav", "restarting", reason, level=logging.WARNING)
         if self.pseudo is not None:
             self.pseudo.reset()
+        if self.wheel_line is not None:
+            self.wheel_line.restart()
         self._speed_sched.reset()
         self._status_sched.reset()
         if self._esf_sched is not None:
@@ -468,6 +479,8 @@ class ProcessingCore:
             st = self.nav.state
             if st is not None:
                 self._gb, self._ab = st.b_g, st.b_a
+            if self.wheel_line is not None:
+                self._wheel_line(t, omega, f)
 
         pseudo = None
         if self.pseudo is not None:
@@ -479,9 +492,26 @@ class ProcessingCore:
             if pseudo is not None:
                 self._last_pseudo = pseudo
                 if self.nav_running and self.nav.state is not None:
-                    self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo")
+                    if not self._wheel_line_live(t):
+                        self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo")
                     self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity)
         return self._outputs(t, tstate, pseudo)
+
+    def _wheel_line(self, t: float, omega: np.ndarray, f: np.ndarray) -> None:
+        """(3b) the wheel-rotation line (:mod:`odonetd.speed.wheel_line`): the raw sample and the
+        navigator's speed track in, a wheel-speed measurement to the navigator when one is made."""
+        track = self.nav.speed_track()
+        if track is None:
+            return
+        m = self.wheel_line.push(t, omega, f, track)
+        if m is not None:
+            self.nav.add_speed(m.t_s, m.speed_mps, m.sigma_mps, "wheel_line")
+            self._c.wheel_line_t = t
+
+    def _wheel_line_live(self, t: float) -> bool:
+        """The wheel line measures the speed now: it then stands in for the network's speed."""
+        hold = self.cfg.speed.wheel_line.supersedes_network_s
+        return self.wheel_line is not None and hold > 0.0 and t - self._c.wheel_line_t <= hold
 
     def _offer_label(self, t: float, tstate: str, omega_v: np.ndarray, f_v: np.ndarray) -> None:
         """Offer the compensated sample (what the network sees) to the label store, labelled with the
@@ -615,6 +645,8 @@ class ProcessingCore:
         if self.pseudo is not None:
             pc = self.pseudo.counters
             h.add_counts("speed", {"outputs": pc.outputs, "gaps": pc.gaps, "bad_samples": pc.bad_samples})
+        if self.wheel_line is not None:
+            h.add_counts("speed.wheel_line", asdict(self.wheel_line.counters))
 
     def _status_frames(self, t: float, sol: NavSolution | None, imu_stale: bool) -> list[OutFrame]:
         if self._j1939:

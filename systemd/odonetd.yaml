@@ -311,7 +311,7 @@ nav:
     # odometer): the next one grows the velocity variances until its NIS is just below the gate
     # and is then used with its own variance (inflating R instead gives a gain near zero: a lock-
     # out); counted
-    inflate_kinds: [wheel_odo]
+    inflate_kinds: [wheel_odo, wheel_line]
     # after GNSS is rejected this long without a fix used, position and velocity are reset to GNSS
     # [s; range 0.5 .. 3600.0]
     gnss_reset_after_s: 10.0
@@ -493,6 +493,68 @@ speed:
     dtype: float16
     # keep a sample only if its label's std is below this [m/s; range 0.0 .. 10.0]
     max_label_sd_mps: 0.1
+  # speed from the wheel-rotation line in the IMU's spectrum
+  wheel_line:
+    # measure the speed from the wheel-rotation line when GNSS is out
+    enabled: true
+    # length of one spectrum (4 s at 50 Hz) [samples; range 16 .. 2048]
+    window_samples: 200
+    # one spectrogram column every this many samples [samples; range 1 .. 2048]
+    hop_samples: 25
+    # running median over frequency taken out of the log power [bins; range 3 .. 201]
+    whiten_bins: 15
+    # harmonics of the wheel frequency that are scored
+    harmonics: [1, 2]
+    # lowest frequency scored [Hz; range 0.0 .. 100.0]
+    min_freq_hz: 0.75
+    # highest frequency scored (below Nyquist) [Hz; range 0.1 .. 500.0]
+    max_freq_hz: 24.0
+    # wheel frequency per m/s, 1 / (2 pi rolling radius); 0 = learn it with GNSS [Hz/(m/s); range
+    # 0.0 .. 10.0]
+    k_hz_per_mps: 0.0
+    # smallest k searched (radius 0.53 m) [Hz/(m/s); range 0.01 .. 10.0]
+    k_min_hz_per_mps: 0.3
+    # largest k searched (radius 0.13 m) [Hz/(m/s); range 0.01 .. 10.0]
+    k_max_hz_per_mps: 1.2
+    # step of the k search [Hz/(m/s); range 1e-05 .. 1.0]
+    k_step_hz_per_mps: 0.0025
+    # GNSS-aided moving time before k is used [s; range 1.0 .. 3600.0]
+    k_learn_s: 30.0
+    # columns matched along the speed track at once [s; range 1.0 .. 120.0]
+    segment_s: 20.0
+    # one measurement at most this often [s; range 0.02 .. 60.0]
+    update_every_s: 2.0
+    # the track's offset is searched within +-this [m/s; range 0.05 .. 10.0]
+    offset_range_mps: 1.5
+    # step of the offset search [m/s; range 0.001 .. 1.0]
+    offset_step_mps: 0.02
+    # the track's drift over the segment is searched within +-this (0: none; 0.03 left
+    # wid_trial07's line measurements 0.58 m/s low in its outage, where the filter has drifted:
+    # 0.08 -> 0.02) [m/s^2; range 0.0 .. 1.0]
+    drift_range_mps2: 0.08
+    # step of the drift search [m/s^2; range 0.0001 .. 1.0]
+    drift_step_mps2: 0.01
+    # columns slower than this are not scored [m/s; range 0.1 .. 50.0]
+    min_speed_mps: 2.0
+    # share of the segment's columns that must be scored [range 0.0 .. 1.0]
+    min_moving_fraction: 0.5
+    # mean whitened log power at the best candidate above the median (white noise alone reaches
+    # 0.36; the line on the WID drives 0.8-1.5, on gnssimu_drive0708a 0.25-0.6) [range 0.0 ..
+    # 10.0]
+    min_contrast: 0.5
+    # the best candidate's score above the best one more than ambiguity_mps away (0: off). Issue
+    # 6's outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off:
+    # 17.3) [range 0.0 .. 10.0]
+    min_margin: 0.1
+    # see min_margin [m/s; range 0.0 .. 10.0]
+    ambiguity_mps: 0.3
+    # std of one measurement [m/s; range 0.001 .. 10.0]
+    sigma_mps: 0.15
+    # also measure while GNSS is used (k is learned then either way)
+    use_with_gnss: false
+    # while the line has made a measurement within this long, the network's speed is not given to
+    # the navigator (its standstill flag still is); 0: both are used [s; range 0.0 .. 600.0]
+    supersedes_network_s: 5.0
 # input recorder
 recorder:
   # record every byte received on each input (for replay and diagnosis)

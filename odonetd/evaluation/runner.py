@@ -14,8 +14,10 @@ gps0_s``, with ``gps0_s`` from the recording's first note record, the converter'
 Aiding modes (issue 6), all configuration of the same core:
 
 - ``pseudo_odo``: the daemon as shipped: the core with the OdoNet model (NHC + the network speed as
-  pseudo-odometer + ZUPT/ZARU from the network's zero-velocity detector).
-- ``nhc``: the core without a model (``ProcessingCore(cfg, None)``: no pseudo-odometer); ZUPT/ZARU
+  pseudo-odometer + ZUPT/ZARU from the network's zero-velocity detector), and the wheel-rotation line
+  (``speed.wheel_line``) where it is enabled.
+- ``nhc``: the core without a model (``ProcessingCore(cfg, None)``: no pseudo-odometer) and without the
+  wheel line; ZUPT/ZARU
   from the IMU-only detector :func:`odonetd.nav.mounting.stationary_mask` on the 50 Hz samples,
   given through :meth:`ProcessingCore.set_stationary` (the detector is the offline, centred-window
   one: half a second of look-ahead, which if anything favours this baseline).
@@ -31,6 +33,7 @@ IMU [..] m, GNSS antenna [..] m"), else zero.
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import time
@@ -318,6 +321,9 @@ def run_drive(
     use_model = mode == "pseudo_odo"
     if use_model and model_path is None:
         raise InputRefused("the pseudo_odo mode needs a model (--model)")
+    if not use_model:  # the baselines use no speed learned from the IMU: neither the network nor the wheel line
+        overrides = copy.deepcopy(overrides or {})  # the caller's mapping serves the other modes too
+        _merge(overrides, {"speed": {"wheel_line": {"enabled": False}}})
     cfg = drive_config(inst, model_path if use_model else None, overrides)
     model = load_model_for(model_path) if use_model else None
     records = _records(drive, StreamTiming(), keep_fix)

@@ -229,7 +229,7 @@ class GatingConfig:
         doc="after a glitch, fixes are left out at most this long; then gated (and soft-used) again",
     )
     inflate_kinds: tuple[str, ...] = param(
-        ("wheel_odo",),
+        ("wheel_odo", "wheel_line"),
         doc="update kinds whose run of soft_after rejections means the FILTER is off (a real wheel odometer): "
         "the next one grows the velocity variances until its NIS is just below the gate and is "
         "then used with its own variance (inflating R instead gives a gain near zero: a lock-out); counted",

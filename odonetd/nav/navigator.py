@@ -33,6 +33,7 @@ o (and s, where ``odometer.pseudo_calibration_in_outages`` applies them) kept as
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import heapq
 import math
@@ -56,7 +57,7 @@ from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_t
 Array = np.ndarray
 DEG = math.pi / 180.0
 MountingStatus = Literal["none", "coarse", "fine"]
-SpeedSource = Literal["pseudo", "wheel"]
+SpeedSource = Literal["pseudo", "wheel", "wheel_line"]
 
 _FIX_NAMES = {
     "none": FixType.NONE,
@@ -108,6 +109,16 @@ class NavSolution:
     integrity: IntegrityLevel = "ok"
 
 
+@dataclass(frozen=True)
+class SpeedTrack:
+    """The forward speed as the wheel line needs it (:meth:`Navigator.speed_track`)."""
+
+    epoch: int  # changes when the filter restarts (the track then restarts too)
+    track_mps: float  # the forward speed changed only by the mechanisation: the filter's corrections left out
+    fused_mps: float  # the filter's forward speed
+    gnss_aided: bool  # fixes are being used (fused_mps is then good enough to learn from)
+
+
 @dataclass
 class _OutageError:
     """The network's error in a GNSS outage (:meth:`Navigator._outage_error_update`): where it stands
@@ -138,6 +149,9 @@ class PersistedNavState:
     odo_scale_sd: float
     odo_offset_mps: float
     odo_offset_sd_mps: float
+    # the wheel line's k (odonetd.speed.wheel_line; kept by the core, not used by the navigator); 0 = not learned.
+    # Optional in the file: a state saved before it existed loads with 0
+    wheel_line_k_hz_per_mps: float = 0.0
 
     VERSION = 1
 
@@ -157,6 +171,8 @@ class PersistedNavState:
         kw: dict[str, Any] = {}
         for k, f in cls.__dataclass_fields__.items():
             if k not in d:
+                if f.default is not dataclasses.MISSING:
+                    continue
                 raise ValueError(f"{source}: field '{k}' is missing")
             v = d[k]
             if k == "mounting_status":
@@ -171,9 +187,9 @@ class PersistedNavState:
             for x in vals:
                 if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                     raise ValueError(f"{source}: field '{k}' is {v!r}, not finite numbers")
-            if k.endswith("_sd") or "_sd_" in k:
+            if k.endswith("_sd") or "_sd_" in k or k == "wheel_line_k_hz_per_mps":
                 if any(x < 0 for x in vals):
-                    raise ValueError(f"{source}: field '{k}' is {v!r}, a std cannot be negative")
+                    raise ValueError(f"{source}: field '{k}' is {v!r}, it cannot be negative")
             kw[k] = tuple(float(x) for x in vals) if n else float(v)
         return cls(**kw)
 
@@ -291,6 +307,8 @@ class Navigator:
         # mechanisation displacement history for late fixes: (t, cumulative NED displacement)
         self._disp = np.zeros(3)
         self._disp_hist: deque[tuple[float, Array]] = deque()
+        self._track_mps = 0.0  # see speed_track
+        self._track_epoch = 0
 
     # ----------------------------------------------------------------------------------- inputs
 
@@ -326,13 +344,16 @@ class Navigator:
         self._push(fix.t_s, "gnss", fix)
 
     def add_speed(self, t_s: float, speed_mps: float, sigma_mps: float | None, source: SpeedSource) -> None:
-        """A forward speed of the wheel point: the learned ``"pseudo"`` odometer or a real ``"wheel"`` one.
+        """A forward speed of the wheel point: the learned ``"pseudo"`` odometer, a real ``"wheel"`` one,
+        or the ``"wheel_line"`` (:mod:`odonetd.speed.wheel_line`; applied as a wheel odometer).
 
-        ``sigma_mps`` None takes the configured default for the source.
+        ``sigma_mps`` None takes the configured default for the source (required for wheel_line).
         """
-        if source not in ("pseudo", "wheel"):
-            raise ValueError(f"add_speed: source {source!r} is not 'pseudo' or 'wheel'")
+        if source not in ("pseudo", "wheel", "wheel_line"):
+            raise ValueError(f"add_speed: source {source!r} is not 'pseudo', 'wheel' or 'wheel_line'")
         if sigma_mps is None:
+            if source == "wheel_line":
+                raise ValueError("add_speed: a wheel_line speed needs its sigma_mps")
             sigma_mps = self.cfg.odometer.pseudo_sigma_mps if source == "pseudo" else self.cfg.odometer.wheel_sigma_mps
         if not (math.isfinite(t_s) and math.isfinite(speed_mps) and math.isfinite(sigma_mps) and sigma_mps > 0):
             self._health.count("speed_bad")
@@ -422,6 +443,19 @@ class Navigator:
             outage_speed_error_mps=outage_err,
         )
 
+    def speed_track(self) -> SpeedTrack | None:
+        """The filter's forward speed and its track (None until aligned).
+
+        The track starts at the forward speed when the filter starts and changes only by what each
+        mechanisation step does to the forward speed; the updates' feedback and the resets are left
+        out, so over tens of seconds it follows the true speed's shape up to a slowly drifting offset.
+        (IMU point, no lever-arm term: the wheel line measures the body's forward speed.)
+        """
+        if self._mode not in (FusionMode.GNSS_AIDED, FusionMode.DEAD_RECKONING):
+            return None
+        fused = self._forward_speed(self._state.v_n, self._C_bn)
+        return SpeedTrack(self._track_epoch, self._track_mps, fused, self._gnss_recent())
+
     def persisted(self) -> PersistedNavState:
         """Biases, mounting and pseudo-odometer calibration to restore at the next start."""
         if self._state is None:
@@ -457,6 +491,10 @@ class Navigator:
             return self._odo_offset, 0.0
         sd[ekf.ODO_OFFSET] = math.sqrt(max(oe.calib_var, 0.0))
         return oe.calib_offset_mps, self._odo_offset - oe.mean_mps
+
+    def _forward_speed(self, v_n: Array, C_bn: Array) -> float:
+        """v_n along the vehicle's forward axis (C_bn C_bv^T e_x)."""
+        return float((C_bn @ self._C_bv[0]) @ v_n)
 
     def _push(self, t_s: float, kind: str, payload: Any) -> None:
         self._seq += 1
@@ -546,10 +584,12 @@ class Navigator:
         self._disp_hist.append((to.t_s, self._disp))
         while self._disp_hist[0][0] < to.t_s - self.cfg.gnss.max_latency_s - 0.1:
             self._disp_hist.popleft()
+        C_bn_new = np.array(_qdcm(new.q_bn.tolist()))
+        self._track_mps += self._forward_speed(new.v_n, C_bn_new) - self._forward_speed(st.v_n, self._C_bn)
         self._state = new
         self._inc_prev = inc
         self._imu_prev = to
-        self._C_bn = np.array(_qdcm(new.q_bn.tolist()))
+        self._C_bn = C_bn_new
         self._steps += 1
         self._ekf.condition(self._steps % self.cfg.covariance.pd_check_every == 0)
 
@@ -858,7 +898,7 @@ class Navigator:
             self._update("pseudo_odo", y, H, r, held=held)
         else:
             y, H, r = updates.wheel_odometer(v_v, Hv, speed, sigma)
-            self._update("wheel_odo", y, H, r)
+            self._update("wheel_odo" if source == "wheel" else "wheel_line", y, H, r)
 
     def _calibration_applied(self) -> bool:
         """Whether the scale/offset learned with GNSS are applied to the network speed in an outage."""
@@ -1168,6 +1208,8 @@ class Navigator:
         self._state = NavState(sample.t_s, np.array(llh, dtype=float), np.array(v_n, dtype=float), dcm_to_quat(C_bn),
                                np.array(b_g, dtype=float), np.array(b_a, dtype=float))  # fmt: skip
         self._C_bn = quat_to_dcm(self._state.q_bn)
+        self._track_epoch += 1
+        self._track_mps = self._forward_speed(self._state.v_n, self._C_bn)
         P0 = np.zeros(ekf.N)
         P0[0:3] = np.asarray(pos_sd) ** 2
         P0[3:6] = vel_sd**2

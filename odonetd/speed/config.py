@@ -41,6 +41,56 @@ class LabelStoreConfig:
 
 
 @dataclass(frozen=True)
+class WheelLineConfig:
+    """The wheel-rotation line in the IMU's spectrum as a speed measurement (odonetd.speed.wheel_line)."""
+
+    enabled: bool = param(True, doc="measure the speed from the wheel-rotation line when GNSS is out")
+    window_samples: int = param(200, lo=16, hi=2048, unit="samples", doc="length of one spectrum (4 s at 50 Hz)")
+    hop_samples: int = param(25, lo=1, hi=2048, unit="samples", doc="one spectrogram column every this many samples")
+    whiten_bins: int = param(15, lo=3, hi=201, unit="bins", doc="running median over frequency taken out of the log power")
+    harmonics: tuple[int, ...] = param((1, 2), doc="harmonics of the wheel frequency that are scored")
+    min_freq_hz: float = param(0.75, lo=0.0, hi=100.0, unit="Hz", doc="lowest frequency scored")
+    max_freq_hz: float = param(24.0, lo=0.1, hi=500.0, unit="Hz", doc="highest frequency scored (below Nyquist)")
+    k_hz_per_mps: float = param(
+        0.0, lo=0.0, hi=10.0, unit="Hz/(m/s)", doc="wheel frequency per m/s, 1 / (2 pi rolling radius); 0 = learn it with GNSS"
+    )
+    k_min_hz_per_mps: float = param(0.3, lo=0.01, hi=10.0, unit="Hz/(m/s)", doc="smallest k searched (radius 0.53 m)")
+    k_max_hz_per_mps: float = param(1.2, lo=0.01, hi=10.0, unit="Hz/(m/s)", doc="largest k searched (radius 0.13 m)")
+    k_step_hz_per_mps: float = param(0.0025, lo=1e-5, hi=1.0, unit="Hz/(m/s)", doc="step of the k search")
+    k_learn_s: float = param(30.0, lo=1.0, hi=3600.0, unit="s", doc="GNSS-aided moving time before k is used")
+    segment_s: float = param(20.0, lo=1.0, hi=120.0, unit="s", doc="columns matched along the speed track at once")
+    update_every_s: float = param(2.0, lo=0.02, hi=60.0, unit="s", doc="one measurement at most this often")
+    offset_range_mps: float = param(1.5, lo=0.05, hi=10.0, unit="m/s", doc="the track's offset is searched within +-this")
+    offset_step_mps: float = param(0.02, lo=0.001, hi=1.0, unit="m/s", doc="step of the offset search")
+    drift_range_mps2: float = param(
+        0.08, lo=0.0, hi=1.0, unit="m/s^2",
+        doc="the track's drift over the segment is searched within +-this (0: none; 0.03 left wid_trial07's line "
+        "measurements 0.58 m/s low in its outage, where the filter has drifted: 0.08 -> 0.02)"
+    )
+    drift_step_mps2: float = param(0.01, lo=1e-4, hi=1.0, unit="m/s^2", doc="step of the drift search")
+    min_speed_mps: float = param(2.0, lo=0.1, hi=50.0, unit="m/s", doc="columns slower than this are not scored")
+    min_moving_fraction: float = param(0.5, lo=0.0, hi=1.0, doc="share of the segment's columns that must be scored")
+    min_contrast: float = param(
+        0.5, lo=0.0, hi=10.0,
+        doc="mean whitened log power at the best candidate above the median (white noise alone reaches 0.36; the "
+        "line on the WID drives 0.8-1.5, on gnssimu_drive0708a 0.25-0.6)",
+    )
+    min_margin: float = param(
+        0.1, lo=0.0, hi=10.0,
+        doc="the best candidate's score above the best one more than ambiguity_mps away (0: off). Issue 6's "
+        "outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off: 17.3)",
+    )
+    ambiguity_mps: float = param(0.3, lo=0.0, hi=10.0, unit="m/s", doc="see min_margin")
+    sigma_mps: float = param(0.15, lo=0.001, hi=10.0, unit="m/s", doc="std of one measurement")
+    use_with_gnss: bool = param(False, doc="also measure while GNSS is used (k is learned then either way)")
+    supersedes_network_s: float = param(
+        5.0, lo=0.0, hi=600.0, unit="s",
+        doc="while the line has made a measurement within this long, the network's speed is not given to the "
+        "navigator (its standstill flag still is); 0: both are used",
+    )
+
+
+@dataclass(frozen=True)
 class SpeedConfig:
     """Post-processing of the network speed and the pseudo-odometer measurement."""
 
@@ -88,3 +138,4 @@ class SpeedConfig:
         0.1, lo=0.0, hi=10.0, unit="s", doc="a gap between samples longer than this restarts the window and the filter"
     )
     label_store: LabelStoreConfig = section(LabelStoreConfig, doc="on-box recording of labelled samples for fine-tuning")
+    wheel_line: WheelLineConfig = section(WheelLineConfig, doc="speed from the wheel-rotation line in the IMU's spectrum")

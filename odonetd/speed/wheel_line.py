@@ -1,0 +1,244 @@
+"""The wheel-rotation line: the vehicle's speed from the vibration its turning wheels put into the IMU.
+
+A wheel of rolling radius ``r`` turns at ``f = v / (2 pi r)``; tyre non-uniformity and imbalance
+shake the body at that frequency and its harmonics, so the IMU's spectrum carries a line at
+``f = k v`` (and ``2 k v``) with ``k = 1 / (2 pi r)`` Hz per m/s, a constant of the car (its tyres).
+On this repository's drives the line is there on every axis: k = 0.55 Hz per m/s on the WID car
+(r = 0.29 m) and 0.53 on the gnssimu car (``python tools/wheel_line_report.py``).
+
+How it is used (all of it on 50 Hz IMU samples, no model):
+
+1. Every ``hop_samples`` a spectrogram column: the power spectrum of the last ``window_samples``
+   of each of the six channels (Hann window, mean removed), as log power minus its running median
+   over ``whiten_bins`` neighbouring bins (a line stands out of its neighbourhood; the broad
+   spectrum of the driving itself does not).
+2. While the filter is GNSS-aided, ``k`` is learned from the filter's speed: the score of each
+   candidate k is the whitened log power at ``h k v`` summed over the columns, the channels and
+   the harmonics ``h``; k is the best candidate once ``k_learn_s`` of moving columns are in.
+3. Without GNSS, the line measures the speed *along the filter's own speed track*: the track is the
+   navigator's forward speed with its filter corrections taken out
+   (:meth:`odonetd.nav.navigator.Navigator.speed_track`), so over ``segment_s`` it follows the true
+   speed's shape up to an offset ``d`` (what the mechanisation has drifted). ``d`` is the candidate
+   whose frequencies ``h k (track - d)`` collect the most line power over the segment (a matched
+   filter along the track: tens of columns and six channels, where one column alone is ambiguous),
+   and the measured speed is ``track_now - d``, given to the navigator as a wheel-speed measurement.
+
+A measurement is made only when the line stands out: the mean whitened log power at the best
+candidate must exceed the median over the candidates by ``min_contrast`` and every candidate that
+puts the speed now more than ``ambiguity_mps`` away by ``min_margin`` (another speed-proportional
+line, an engine order in a gear, looks like an offset while the speed is steady; a drift of the
+track that the segment does not resolve moves the speed now), and the best offset must not sit at
+the edge of the search range; below ``min_speed_mps`` the line is too low to resolve.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from odonetd.nav.navigator import SpeedTrack
+from odonetd.speed.config import WheelLineConfig
+
+Array = np.ndarray
+N_CHANNELS = 6
+
+
+@dataclass(frozen=True)
+class WheelLineSpeed:
+    t_s: float
+    speed_mps: float  # forward speed measured by the line
+    sigma_mps: float
+    offset_mps: float  # track - speed, now
+    contrast: float  # mean whitened log power at the best offset above the candidates' median
+    k_hz_per_mps: float
+
+
+@dataclass
+class WheelLineCounters:
+    columns: int = 0  # spectrogram columns computed
+    k_columns: int = 0  # of them used to learn k
+    measurements: int = 0
+    refused_contrast: int = 0  # segments where the line did not stand out
+    refused_edge: int = 0  # best offset at the edge of the search range
+    refused_ambiguous: int = 0  # a second peak almost as strong at another offset
+    restarts: int = 0  # sample gaps or navigator resets
+
+
+def whitened_log_power(x: Array, whiten_bins: int) -> Array:
+    """(bins, channels) log power of ``x`` (samples, channels) minus its running median over frequency."""
+    n = x.shape[0]
+    seg = (x - x.mean(axis=0)) * np.hanning(n)[:, None]
+    p = np.abs(np.fft.rfft(seg, axis=0)) ** 2
+    logp = np.log(p + 1e-30)
+    half = whiten_bins // 2
+    padded = np.pad(logp, ((half, half), (0, 0)), mode="edge")
+    windows = np.lib.stride_tricks.sliding_window_view(padded, whiten_bins, axis=0)  # (bins, ch, w)
+    return logp - np.median(windows, axis=2)
+
+
+def line_score(L: Array, f1_hz: Array, harmonics: tuple[int, ...], bin_hz: float, f_lo: float, f_hi: float) -> Array:
+    """Mean whitened log power at the harmonics of a fundamental, per candidate.
+
+    ``L`` (columns, bins): each column's whitened log power averaged over the channels (the channels
+    are scored at the same frequencies, so their mean is looked up once); ``f1_hz`` (columns,
+    candidates): the fundamental each candidate puts at each column. Terms outside [f_lo, f_hi] are
+    left out; a candidate without any is -inf. Linear interpolation between bins.
+    """
+    cols = np.arange(L.shape[0])[:, None]
+    n_bins = L.shape[1]
+    score = np.zeros(f1_hz.shape[1])
+    terms = np.zeros(f1_hz.shape[1])
+    for h in harmonics:
+        f = h * f1_hz
+        ok = (f >= f_lo) & (f <= f_hi)
+        x = np.clip(f / bin_hz, 0.0, n_bins - 1.001)
+        i0 = x.astype(int)
+        w = x - i0
+        val = (1.0 - w) * L[cols, i0] + w * L[cols, i0 + 1]  # (columns, candidates)
+        score += np.where(ok, val, 0.0).sum(axis=0)
+        terms += ok.sum(axis=0)
+    return np.where(terms > 0, score / np.maximum(terms, 1.0), -np.inf)
+
+
+def contrast(mean: Array) -> tuple[int, float]:
+    """(index of the best candidate, its score above the median of the scored candidates)."""
+    j = int(np.argmax(mean))
+    finite = mean[np.isfinite(mean)]
+    return j, float(mean[j] - np.median(finite)) if finite.size else 0.0
+
+
+class WheelLine:
+    """Spectrogram of the IMU, k learned with GNSS, speed measurements without (module docstring)."""
+
+    def __init__(self, cfg: WheelLineConfig, sample_rate_hz: float, k_hz_per_mps: float = 0.0) -> None:
+        """``k_hz_per_mps``: k learned before (the persisted state), 0 if none."""
+        self.cfg = cfg
+        self.rate_hz = float(sample_rate_hz)
+        n = cfg.window_samples
+        self._bin_hz = self.rate_hz / n
+        self._f_lo = cfg.min_freq_hz
+        self._f_hi = min(cfg.max_freq_hz, 0.5 * self.rate_hz - 2.0 * self._bin_hz)
+        self._seg_cols = max(2, int(round(cfg.segment_s * self.rate_hz / cfg.hop_samples)))
+        self._every_cols = max(1, int(round(cfg.update_every_s * self.rate_hz / cfg.hop_samples)))
+        self._k_grid = np.arange(cfg.k_min_hz_per_mps, cfg.k_max_hz_per_mps + 1e-9, cfg.k_step_hz_per_mps)
+        d = np.arange(-cfg.offset_range_mps, cfg.offset_range_mps + 1e-9, cfg.offset_step_mps)
+        r = np.arange(-cfg.drift_range_mps2, cfg.drift_range_mps2 + 1e-9, cfg.drift_step_mps2) if cfg.drift_range_mps2 > 0 else np.zeros(1)
+        # candidates (offset now, drift rate): track(t) - v(t) = d + r (t - t_now)
+        self._d_grid, self._r_grid = (g.ravel() for g in np.meshgrid(d, r))
+        self._d_edge = (np.abs(self._d_grid) >= cfg.offset_range_mps - 1e-9)
+        self._k_score = np.zeros_like(self._k_grid)
+        self._k_cols = 0
+        # configured: fixed; else the one learned on earlier drives (persisted) until this drive's own evidence is in
+        self._k_fixed = cfg.k_hz_per_mps > 0.0
+        self.k_hz_per_mps = float(cfg.k_hz_per_mps) if self._k_fixed else float(k_hz_per_mps)
+        self.counters = WheelLineCounters()
+        self._samples = np.zeros((n, N_CHANNELS))
+        self._track = np.zeros(n)
+        self._fused = np.zeros(n)
+        self._aided = np.zeros(n, dtype=bool)
+        self.restart()
+
+    def restart(self) -> None:
+        """Forget the samples and the segment (a gap, a navigator reset); k is kept."""
+        self._next = 0
+        self._count = 0
+        self._since_hop = 0
+        # (whitened log power averaged over the channels, and at the column's centre: time, track speed, the
+        # filter's speed)
+        self._cols: list[tuple[Array, float, float, float]] = []
+        self._since_update = 0
+        self._last_t = -math.inf
+        self._epoch: int | None = None
+
+    @property
+    def k_known(self) -> bool:
+        return self.k_hz_per_mps > 0.0
+
+    def push(self, t_s: float, omega_b: Array, f_b: Array, track: SpeedTrack) -> WheelLineSpeed | None:
+        """One IMU sample (any fixed axes) and the navigator's speed track; a measurement when one is due."""
+        cfg = self.cfg
+        dt = t_s - self._last_t
+        if track.epoch != self._epoch or dt <= 0.0 or dt > 1.5 / self.rate_hz:
+            if self._epoch is not None:
+                self.counters.restarts += 1
+            self.restart()
+            self._epoch = track.epoch
+        self._last_t = t_s
+        n = cfg.window_samples
+        i = self._next
+        self._samples[i, :3] = omega_b
+        self._samples[i, 3:] = f_b
+        self._track[i] = track.track_mps
+        self._fused[i] = track.fused_mps
+        self._aided[i] = track.gnss_aided
+        self._next = (i + 1) % n
+        self._count = min(self._count + 1, n)
+        self._since_hop += 1
+        if self._count < n or self._since_hop < cfg.hop_samples:
+            return None
+        self._since_hop = 0
+        return self._column(t_s, track)
+
+    def _column(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
+        cfg = self.cfg
+        n = cfg.window_samples
+        order = (np.arange(n) + self._next) % n  # oldest first
+        L = whitened_log_power(self._samples[order], cfg.whiten_bins).mean(axis=1)  # (bins,): see line_score
+        centre = order[n // 2]
+        self.counters.columns += 1
+        self._cols.append((L, t_s - (n - 1 - n // 2) / self.rate_hz, float(self._track[centre]), float(self._fused[centre])))
+        if len(self._cols) > self._seg_cols:
+            del self._cols[0]
+        if self._aided[centre] and self._aided[order[-1]] and self._fused[centre] >= cfg.min_speed_mps and not self._k_fixed:
+            self._learn_k(L, float(self._fused[centre]))
+        self._since_update += 1
+        if track.gnss_aided and not cfg.use_with_gnss:
+            return None
+        if not self.k_known or self._since_update < self._every_cols or len(self._cols) < self._seg_cols:
+            return None
+        if track.fused_mps < cfg.min_speed_mps:
+            return None
+        self._since_update = 0
+        return self._measure(t_s, track)
+
+    def _learn_k(self, L: Array, speed_mps: float) -> None:
+        """Add one column's evidence for each candidate k (the filter's speed taken as true)."""
+        cfg = self.cfg
+        score = line_score(L[None], self._k_grid[None, :] * speed_mps, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
+        self._k_score += np.where(np.isfinite(score), score, 0.0)
+        self._k_cols += 1
+        self.counters.k_columns += 1
+        if self._k_cols * cfg.hop_samples / self.rate_hz >= cfg.k_learn_s:
+            j, c = contrast(self._k_score / self._k_cols)
+            if c >= cfg.min_contrast and 0 < j < self._k_grid.size - 1:
+                self.k_hz_per_mps = float(self._k_grid[j])
+
+    def _measure(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
+        cfg = self.cfg
+        L = np.stack([c[0] for c in self._cols])
+        tc = np.array([c[1] for c in self._cols]) - t_s
+        tr = np.array([c[2] for c in self._cols])
+        moving = np.array([c[3] for c in self._cols]) >= cfg.min_speed_mps
+        if moving.sum() < cfg.min_moving_fraction * len(tr):
+            return None
+        d_prior = track.track_mps - track.fused_mps  # the filter's own belief, the centre of the search
+        v = tr[moving, None] - d_prior - self._d_grid[None, :] - self._r_grid[None, :] * tc[moving, None]
+        score = line_score(L[moving], self.k_hz_per_mps * v, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
+        j, c = contrast(score)
+        if c < cfg.min_contrast:
+            self.counters.refused_contrast += 1
+            return None
+        # another line (an engine order, the other axle), or a drift of the track that is not resolved, puts
+        # the speed now elsewhere almost as well: ambiguous
+        others = np.abs(self._d_grid - self._d_grid[j]) > cfg.ambiguity_mps
+        if others.any() and score[j] - float(score[others].max()) < cfg.min_margin:
+            self.counters.refused_ambiguous += 1
+            return None
+        if self._d_edge[j]:
+            self.counters.refused_edge += 1
+            return None
+        d = d_prior + float(self._d_grid[j])
+        self.counters.measurements += 1
+        return WheelLineSpeed(t_s, track.track_mps - d, cfg.sigma_mps, d, c, self.k_hz_per_mps)
