@@ -538,9 +538,9 @@ speed:
     min_speed_mps: 2.0
     # share of the segment's columns that must be scored [range 0.0 .. 1.0]
     min_moving_fraction: 0.5
-    # mean whitened log power at the best candidate above the median (white noise alone reaches
-    # 0.36; the line on the WID drives 0.8-1.5, on gnssimu_drive0708a 0.25-0.6) [range 0.0 ..
-    # 10.0]
+    # mean whitened log power at the best candidate above the median (white noise alone reached
+    # 0.36 on the tests' synthetic drive; the line's median on the WID drives 0.8-1.3,
+    # tools/wheel_line_report.py) [range 0.0 .. 10.0]
     min_contrast: 0.5
     # the best candidate's score above the best one more than ambiguity_mps away (0: off). Issue
     # 6's outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off:

@@ -51,7 +51,7 @@ from odonetd.speed.labels import LabelStore  # noqa: E402
 FILES = ("odonet.onnx", "odonet.json", "odonet.pt")
 
 
-def box_config(drive: Drive, model_dir: Path, before_s: float, labels_dir: Path | None = None):
+def box_config(drive: Drive, model_dir: Path, before_s: float, labels_dir: Path | None = None, wheel_line: bool = True):
     """The box's config for this car: its installation (mounting from the driving before ``before_s``)."""
     g, imu = drive.gnss, drive.imu
     gi, ii = g.t_s < before_s, imu.t_s < before_s
@@ -63,7 +63,8 @@ def box_config(drive: Drive, model_dir: Path, before_s: float, labels_dir: Path 
     lever = {k: v.tolist() for k, v in (("gnss_antenna_v_m", antenna_v), ("wheel_point_v_m", wheel_v)) if v is not None}
     if lever:
         nav["lever_arms"] = lever
-    speed = {"model": {"onnx_path": str(model_dir / "odonet.onnx"), "card_path": str(model_dir / "odonet.json")}}
+    speed = {"model": {"onnx_path": str(model_dir / "odonet.onnx"), "card_path": str(model_dir / "odonet.json")},
+             "wheel_line": {"enabled": wheel_line}}
     if labels_dir is not None:
         speed["label_store"] = {"enabled": True, "directory": str(labels_dir), "dtype": "float32"}
     return config_from_mapping({"nav": nav, "speed": speed, "output": {"interface": "virtual"}})
@@ -87,13 +88,13 @@ def harvest(drive: Drive, base: Path, until_s: float, mount_before_s: float, sto
     return dataclasses.asdict(store.counters)
 
 
-def score_tail(drive: Drive, model_dir: Path, tail_s: float, mount_before_s: float) -> dict:
+def score_tail(drive: Drive, model_dir: Path, tail_s: float, mount_before_s: float, wheel_line: bool = True) -> dict:
     """Step 3: the whole drive through the core, GNSS removed over the tail; tail errors vs speed_ref."""
     t_end = drive.t_span_s[1]
     t0_tail = t_end - tail_s
     records = drive_stream(drive, keep_fix=drive.gnss.t_s < t0_tail)
     gps0 = json.loads(records[0].data)["gps0_s"]
-    samples, _ = run_core(box_config(drive, model_dir, mount_before_s), records)
+    samples, _ = run_core(box_config(drive, model_dir, mount_before_s, wheel_line=wheel_line), records)
     rows = []
     for s in samples:
         td = s.t_s - gps0
@@ -118,8 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drive", type=Path, required=True, help="drive folder of the car to learn")
     ap.add_argument("--minutes", default="1,2,2.9", help="minutes of driving to learn from (comma-separated)")
     ap.add_argument("--test-tail-s", type=float, default=90.0, help="seconds at the end kept for scoring")
+    ap.add_argument("--wheel-line", choices=("on", "off"), default="on",
+                    help="the wheel-rotation line in the scoring runs (speed.wheel_line.enabled; default on, as shipped)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    wl = args.wheel_line == "on"
     import odonet_finetune as ft
 
     drive = load_drive(args.drive)
@@ -127,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     t_start = drive.t_span_s[0]
     work = Path(tempfile.mkdtemp(prefix="odonet-box-"))
     report = {"drive": drive.name, "base": str(args.base), "test": f"last {args.test_tail_s:g} s, GNSS removed there",
-              "before": score_tail(drive, args.base, args.test_tail_s, t_tail - 1.0), "after": []}
+              "wheel_line": args.wheel_line, "before": score_tail(drive, args.base, args.test_tail_s, t_tail - 1.0, wl),
+              "after": []}
     b = report["before"]
     print(f"{drive.name}, base {args.base}: tail raw {b['raw']['rmse']:.3f} filtered {b['filtered']['rmse']:.3f} "
           f"bus (no GNSS) {b['bus_no_gnss']['rmse']:.3f} m/s", file=sys.stderr)
@@ -148,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
                 row.update(written=r.written, holdout_old=round(r.old_rmse, 3), holdout_new=round(r.new_rmse, 3))
             except ValueError as exc:
                 row.update(written=False, error=str(exc))
-            row["score"] = score_tail(drive, model_dir, args.test_tail_s, t_tail - 1.0)
+            row["score"] = score_tail(drive, model_dir, args.test_tail_s, t_tail - 1.0, wl)
             row["seconds"] = round(time.monotonic() - t0, 1)
             report["after"].append(row)
             s = row["score"]

@@ -72,8 +72,8 @@ class WheelLineConfig:
     min_moving_fraction: float = param(0.5, lo=0.0, hi=1.0, doc="share of the segment's columns that must be scored")
     min_contrast: float = param(
         0.5, lo=0.0, hi=10.0,
-        doc="mean whitened log power at the best candidate above the median (white noise alone reaches 0.36; the "
-        "line on the WID drives 0.8-1.5, on gnssimu_drive0708a 0.25-0.6)",
+        doc="mean whitened log power at the best candidate above the median (white noise alone reached 0.36 on the "
+        "tests' synthetic drive; the line's median on the WID drives 0.8-1.3, tools/wheel_line_report.py)",
     )
     min_margin: float = param(
         0.1, lo=0.0, hi=10.0,

@@ -176,3 +176,18 @@ def test_k_is_kept_in_the_persisted_state():
     core = ProcessingCore(Config(), None, saved=PersistedNavState.from_dict(d))
     assert core.wheel_line.k_hz_per_mps == K_TRUE
     assert core.persisted()["wheel_line_k_hz_per_mps"] == K_TRUE
+
+
+@pytest.mark.skipif(not (DRIVES / "wid_trial02").is_dir(), reason=f"no real drives at {DRIVES}")
+def test_the_line_on_a_real_drive():
+    """tools/wheel_line_report.py on wid_trial02: k learned from the first half is the WID car's
+    0.55 Hz per m/s, and along a track 0.6 m/s off (0.01 m/s^2 drift) the line's speed is right
+    to a few cm/s (median) in the second half."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
+    from wheel_line_report import drive_report
+
+    r = drive_report(DRIVES / "wid_trial02", 0.6, 0.01)
+    assert 0.54 <= r["k_hz_per_mps"] <= 0.56, r
+    assert r["measurements"] >= 10 and r["median_abs"] < 0.1, r
