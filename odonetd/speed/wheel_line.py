@@ -18,10 +18,13 @@ How it is used (all of it on 50 Hz IMU samples, no model):
 3. Without GNSS, the line measures the speed *along the filter's own speed track*: the track is the
    navigator's forward speed with its filter corrections taken out
    (:meth:`odonetd.nav.navigator.Navigator.speed_track`), so over ``segment_s`` it follows the true
-   speed's shape up to an offset ``d`` (what the mechanisation has drifted). ``d`` is the candidate
-   whose frequencies ``h k (track - d)`` collect the most line power over the segment (a matched
+   speed's shape up to what the mechanisation has drifted, ``track(t) - v(t) = d + r (t - t_now)``.
+   The candidates (d, r) are searched within ``offset_range_mps`` of the filter's own belief
+   (``track_now - fused_now``) and ``drift_range_mps2``; the best is the one whose frequencies
+   ``h k (track - d - r (t - t_now))`` collect the most line power over the segment (a matched
    filter along the track: tens of columns and six channels, where one column alone is ambiguous),
-   and the measured speed is ``track_now - d``, given to the navigator as a wheel-speed measurement.
+   and the measured speed is ``track_now - d``, given to the navigator as a wheel-speed measurement
+   (the core then leaves the network's speed out: ``supersedes_network_s``).
 
 A measurement is made only when the line stands out: the mean whitened log power at the best
 candidate must exceed the median over the candidates by ``min_contrast`` and every candidate that
