@@ -37,15 +37,17 @@ the edge of the search range; below ``min_speed_mps`` the line is too low to res
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from odonetd.nav.navigator import SpeedTrack
+from odonetd.speed.cleaning import N_CHANNELS
 from odonetd.speed.config import WheelLineConfig
+from odonetd.speed.window import RingWindow
 
 Array = np.ndarray
-N_CHANNELS = 6
 
 
 @dataclass(frozen=True)
@@ -137,20 +139,19 @@ class WheelLine:
         self._k_fixed = cfg.k_hz_per_mps > 0.0
         self.k_hz_per_mps = float(cfg.k_hz_per_mps) if self._k_fixed else float(k_hz_per_mps)
         self.counters = WheelLineCounters()
-        self._samples = np.zeros((n, N_CHANNELS))
-        self._track = np.zeros(n)
-        self._fused = np.zeros(n)
-        self._aided = np.zeros(n, dtype=bool)
+        self._imu = RingWindow(n, N_CHANNELS, dtype=np.float64)  # the samples of the spectrum
+        self._nav = RingWindow(n, 3, dtype=np.float64)  # per sample: track speed, filter speed, GNSS-aided (1/0)
+        self._nav_row = np.zeros(3)
         self.restart()
 
     def restart(self) -> None:
         """Forget the samples and the segment (a gap, a navigator reset); k is kept."""
-        self._next = 0
-        self._count = 0
+        self._imu.reset()
+        self._nav.reset()
         self._since_hop = 0
         # (whitened log power averaged over the channels, and at the column's centre: time, track speed, the
         # filter's speed)
-        self._cols: list[tuple[Array, float, float, float]] = []
+        self._cols: deque[tuple[Array, float, float, float]] = deque(maxlen=self._seg_cols)
         self._since_update = 0
         self._last_t = -math.inf
         self._epoch: int | None = None
@@ -169,17 +170,12 @@ class WheelLine:
             self.restart()
             self._epoch = track.epoch
         self._last_t = t_s
-        n = cfg.window_samples
-        i = self._next
-        self._samples[i, :3] = omega_b
-        self._samples[i, 3:] = f_b
-        self._track[i] = track.track_mps
-        self._fused[i] = track.fused_mps
-        self._aided[i] = track.gnss_aided
-        self._next = (i + 1) % n
-        self._count = min(self._count + 1, n)
+        self._imu.push_parts(omega_b, f_b)
+        row = self._nav_row
+        row[0], row[1], row[2] = track.track_mps, track.fused_mps, float(track.gnss_aided)
+        self._nav.push(row)
         self._since_hop += 1
-        if self._count < n or self._since_hop < cfg.hop_samples:
+        if not self._imu.full or self._since_hop < cfg.hop_samples:
             return None
         self._since_hop = 0
         return self._column(t_s, track)
@@ -187,15 +183,13 @@ class WheelLine:
     def _column(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
         cfg = self.cfg
         n = cfg.window_samples
-        order = (np.arange(n) + self._next) % n  # oldest first
-        L = whitened_log_power(self._samples[order], cfg.whiten_bins).mean(axis=1)  # (bins,): see line_score
-        centre = order[n // 2]
+        L = whitened_log_power(self._imu.view()[0], cfg.whiten_bins).mean(axis=1)  # (bins,): see line_score
+        nav = self._nav.view()[0]  # oldest first
+        track_c, fused_c, aided_c = nav[n // 2]  # at the spectrum's centre
         self.counters.columns += 1
-        self._cols.append((L, t_s - (n - 1 - n // 2) / self.rate_hz, float(self._track[centre]), float(self._fused[centre])))
-        if len(self._cols) > self._seg_cols:
-            del self._cols[0]
-        if self._aided[centre] and self._aided[order[-1]] and self._fused[centre] >= cfg.min_speed_mps and not self._k_fixed:
-            self._learn_k(L, float(self._fused[centre]))
+        self._cols.append((L, t_s - (n - 1 - n // 2) / self.rate_hz, float(track_c), float(fused_c)))
+        if aided_c and nav[-1, 2] and fused_c >= cfg.min_speed_mps and not self._k_fixed:
+            self._learn_k(L, float(fused_c))
         self._since_update += 1
         if track.gnss_aided and not cfg.use_with_gnss:
             return None

@@ -15,12 +15,12 @@ from odonetd.speed.cleaning import N_CHANNELS
 
 
 class RingWindow:
-    def __init__(self, length: int = 50, channels: int = N_CHANNELS) -> None:
+    def __init__(self, length: int = 50, channels: int = N_CHANNELS, dtype: type = np.float32) -> None:
         if length < 1 or channels < 1:
             raise ValueError(f"RingWindow: length {length} and channels {channels} must be >= 1")
         self.length = length
         self.channels = channels
-        self._buf = np.zeros((2 * length, channels), dtype=np.float32)
+        self._buf = np.zeros((2 * length, channels), dtype=dtype)
         # _views[k] is the window whose oldest sample sits at buffer row k
         self._views = [self._buf[k : k + length][None] for k in range(length)]
         self._next = 0  # buffer row the next sample goes to (0 .. length-1)
@@ -59,7 +59,7 @@ class RingWindow:
         self._next = 0
 
     def view(self) -> np.ndarray:
-        """The window, oldest sample first: a C-contiguous float32 ``(1, length, channels)`` view.
+        """The window, oldest sample first: a C-contiguous ``(1, length, channels)`` view (float32 by default).
 
         It is a view into the ring: it changes with the next :meth:`push`. Before the window is
         :attr:`full` the rows not yet written hold older data or zeros.
