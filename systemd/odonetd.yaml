@@ -312,6 +312,12 @@ nav:
     # and is then used with its own variance (inflating R instead gives a gain near zero: a lock-
     # out); counted
     inflate_kinds: [wheel_odo, wheel_line]
+    # update kinds validated before they reach the filter (the wheel line's contrast, margin and
+    # confirmation): already their first rejection grows the velocity variances as inflate_kinds
+    # do. Issue 6, 60 s outages, RMS of the max error: shipped model 14.4 -> 14.2 m, leave-one-
+    # drive-out models 15.6 -> 14.8 m (wid_trial08 20.7 -> 14.9: the line's speed was right, the
+    # filter's 1 m/s off and refused it for 12 s)
+    inflate_at_once_kinds: [wheel_line]
     # after GNSS is rejected this long without a fix used, position and velocity are reset to GNSS
     # [s; range 0.5 .. 3600.0]
     gnss_reset_after_s: 10.0
@@ -520,6 +526,11 @@ speed:
     k_step_hz_per_mps: 0.0025
     # GNSS-aided moving time before k is used [s; range 1.0 .. 3600.0]
     k_learn_s: 30.0
+    # once k is known, weight the six channels by how strongly each carries the line (else their
+    # mean). tools/wheel_line_report.py, gnssimu_drive0708a: 4 -> 15 measurements in its 131 s
+    # outage, median error 0.054 m/s both; issue 6's outages, shipped model, RMS of the max error
+    # 15.7 -> 14.4 m
+    weight_channels: true
     # columns matched along the speed track at once [s; range 1.0 .. 120.0]
     segment_s: 20.0
     # one measurement at most this often [s; range 0.02 .. 60.0]
@@ -544,10 +555,16 @@ speed:
     min_contrast: 0.5
     # the best candidate's score above the best one more than ambiguity_mps away (0: off). Issue
     # 6's outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off:
-    # 17.3) [range 0.0 .. 10.0]
+    # 17.3); with the channel weights, confirm_mps and gating.inflate_at_once_kinds (2026-12-17):
+    # 0.05 -> 17.2 m (gnssimu_drive0708a seq. 2 12.0 -> 30.7), 0.1 -> 14.2 [range 0.0 .. 10.0]
     min_margin: 0.1
     # see min_margin [m/s; range 0.0 .. 10.0]
     ambiguity_mps: 0.3
+    # a measurement is made only if the segment before passed too with the track's offset within
+    # this (0: off). tools/wheel_line_report.py, share of measurements within 0.1 m/s: wid_trial03
+    # 0.75 -> 1.00, wid_trial04 0.80 -> 1.00; issue 6's outages, shipped model, RMS of the max
+    # error 14.45 -> 14.37 m [m/s; range 0.0 .. 10.0]
+    confirm_mps: 0.2
     # std of one measurement [m/s; range 0.001 .. 10.0]
     sigma_mps: 0.15
     # also measure while GNSS is used (k is learned then either way)

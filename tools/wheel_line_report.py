@@ -69,7 +69,7 @@ def drive_report(path: Path, offset_mps: float, drift_mps2: float, cfg: WheelLin
         "k_hz_per_mps": wl.k_hz_per_mps,
         "outage_s": float(t[-1] - t[half]),
         "measurements": int(e.size),
-        "refused": wl.counters.refused_contrast + wl.counters.refused_edge + wl.counters.refused_ambiguous,
+        "refused": wl.counters.refused,
         "rmse": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
         "median_abs": float(np.median(np.abs(e))) if e.size else float("nan"),
         "within_0_1": float(np.mean(np.abs(e) < 0.1)) if e.size else float("nan"),
@@ -79,7 +79,7 @@ def drive_report(path: Path, offset_mps: float, drift_mps2: float, cfg: WheelLin
 
 def _tries(wl: WheelLine) -> int:
     c = wl.counters
-    return c.measurements + c.refused_contrast + c.refused_edge + c.refused_ambiguous
+    return c.measurements + c.refused
 
 
 def print_costs(costs: list) -> None:

@@ -234,6 +234,14 @@ class GatingConfig:
         "the next one grows the velocity variances until its NIS is just below the gate and is "
         "then used with its own variance (inflating R instead gives a gain near zero: a lock-out); counted",
     )
+    inflate_at_once_kinds: tuple[str, ...] = param(
+        ("wheel_line",),
+        doc="update kinds validated before they reach the filter (the wheel line's contrast, margin and "
+        "confirmation): already their first rejection grows the velocity variances as inflate_kinds do. "
+        "Issue 6, 60 s outages, RMS of the max error: shipped model 14.4 -> 14.2 m, leave-one-drive-out models "
+        "15.6 -> 14.8 m (wid_trial08 20.7 -> 14.9: the line's speed was right, the filter's 1 m/s off and "
+        "refused it for 12 s)",
+    )
     gnss_reset_after_s: float = param(
         10.0,
         lo=0.5,

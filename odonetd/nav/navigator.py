@@ -272,6 +272,7 @@ class Navigator:
         self._calib_only[[ekf.ODO_SCALE, ekf.ODO_OFFSET]] = False
         self._soft_after = cfg.gating.soft_after
         self._inflate_kinds = frozenset(cfg.gating.inflate_kinds)
+        self._inflate_at_once = frozenset(cfg.gating.inflate_at_once_kinds)
         self._streaks: dict[str, Array] = {}  # consecutive rejections per update kind and component
         self._last_dx: Array | None = None
         self._gnss_prev: tuple[float, Array] | None = None  # (t, a-posteriori innovation) of the last fix
@@ -1028,9 +1029,12 @@ class Navigator:
         if streak is None or len(streak) != len(y):
             streak = self._streaks[kind] = np.zeros(len(y), dtype=int)
         soft = streak >= self._soft_after if self._soft_after > 0 else None
+        inflate = kind in self._inflate_kinds
+        if kind in self._inflate_at_once:  # validated before it came: a rejection says the filter is off
+            soft, inflate = np.ones(len(y), dtype=bool), True
         if soft is not None and no_soft is not None:
             soft = soft & ~no_soft
-        if soft is not None and soft.any() and kind in self._inflate_kinds:
+        if soft is not None and soft.any() and inflate:
             self._inflate_for(y, H, r, soft, held)
             soft = None  # the components now fit the gate with their own variance
         dx, nis, acc = self._ekf.update(y, H, r, self._gate, held, soft)

@@ -58,6 +58,12 @@ class WheelLineConfig:
     k_max_hz_per_mps: float = param(1.2, lo=0.01, hi=10.0, unit="Hz/(m/s)", doc="largest k searched (radius 0.13 m)")
     k_step_hz_per_mps: float = param(0.0025, lo=1e-5, hi=1.0, unit="Hz/(m/s)", doc="step of the k search")
     k_learn_s: float = param(30.0, lo=1.0, hi=3600.0, unit="s", doc="GNSS-aided moving time before k is used")
+    weight_channels: bool = param(
+        True,
+        doc="once k is known, weight the six channels by how strongly each carries the line (else their mean). "
+        "tools/wheel_line_report.py, gnssimu_drive0708a: 4 -> 15 measurements in its 131 s outage, median error "
+        "0.054 m/s both; issue 6's outages, shipped model, RMS of the max error 15.7 -> 14.4 m",
+    )
     segment_s: float = param(20.0, lo=1.0, hi=120.0, unit="s", doc="columns matched along the speed track at once")
     update_every_s: float = param(2.0, lo=0.02, hi=60.0, unit="s", doc="one measurement at most this often")
     offset_range_mps: float = param(1.5, lo=0.05, hi=10.0, unit="m/s", doc="the track's offset is searched within +-this")
@@ -78,9 +84,17 @@ class WheelLineConfig:
     min_margin: float = param(
         0.1, lo=0.0, hi=10.0,
         doc="the best candidate's score above the best one more than ambiguity_mps away (0: off). Issue 6's "
-        "outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off: 17.3)",
+        "outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off: 17.3); with "
+        "the channel weights, confirm_mps and gating.inflate_at_once_kinds (2026-12-17): 0.05 -> 17.2 m "
+        "(gnssimu_drive0708a seq. 2 12.0 -> 30.7), 0.1 -> 14.2",
     )
     ambiguity_mps: float = param(0.3, lo=0.0, hi=10.0, unit="m/s", doc="see min_margin")
+    confirm_mps: float = param(
+        0.2, lo=0.0, hi=10.0, unit="m/s",
+        doc="a measurement is made only if the segment before passed too with the track's offset within this "
+        "(0: off). tools/wheel_line_report.py, share of measurements within 0.1 m/s: wid_trial03 0.75 -> 1.00, "
+        "wid_trial04 0.80 -> 1.00; issue 6's outages, shipped model, RMS of the max error 14.45 -> 14.37 m",
+    )
     sigma_mps: float = param(0.15, lo=0.001, hi=10.0, unit="m/s", doc="std of one measurement")
     use_with_gnss: bool = param(False, doc="also measure while GNSS is used (k is learned then either way)")
     supersedes_network_s: float = param(

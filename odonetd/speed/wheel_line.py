@@ -15,6 +15,11 @@ How it is used (all of it on 50 Hz IMU samples, no model):
 2. While the filter is GNSS-aided, ``k`` is learned from the filter's speed: the score of each
    candidate k is the whitened log power at ``h k v`` summed over the columns, the channels and
    the harmonics ``h``; k is the best candidate once ``k_learn_s`` of moving columns are in.
+   The same evidence, kept per channel, says how strongly each channel carries the line (its score
+   at k above its median over the k candidates): once k is known the channels are combined with
+   weights in proportion to that, a matched filter's weighting (``channel_weights``; on the gnssimu
+   car the line is strong on gx, gz and ay and weak on az).
+   Until then, and with ``weight_channels`` off, the channels are averaged.
 3. Without GNSS, the line measures the speed *along the filter's own speed track*: the track is the
    navigator's forward speed with its filter corrections taken out
    (:meth:`odonetd.nav.navigator.Navigator.speed_track`), so over ``segment_s`` it follows the true
@@ -31,7 +36,9 @@ candidate must exceed the median over the candidates by ``min_contrast`` and eve
 puts the speed now more than ``ambiguity_mps`` away by ``min_margin`` (another speed-proportional
 line, an engine order in a gear, looks like an offset while the speed is steady; a drift of the
 track that the segment does not resolve moves the speed now), and the best offset must not sit at
-the edge of the search range; below ``min_speed_mps`` the line is too low to resolve.
+the edge of the search range; below ``min_speed_mps`` the line is too low to resolve. And it must be
+confirmed: the segment before (``update_every_s`` earlier) passed these tests too and put the track's
+offset within ``confirm_mps`` of this one.
 """
 
 from __future__ import annotations
@@ -68,7 +75,13 @@ class WheelLineCounters:
     refused_contrast: int = 0  # segments where the line did not stand out
     refused_edge: int = 0  # best offset at the edge of the search range
     refused_ambiguous: int = 0  # a second peak almost as strong at another offset
+    refused_unconfirmed: int = 0  # the segment before did not pass, or put the track's offset elsewhere
     restarts: int = 0  # sample gaps or navigator resets
+
+    @property
+    def refused(self) -> int:
+        """Segments measured but not given to the navigator, for any of the reasons above."""
+        return self.refused_contrast + self.refused_edge + self.refused_ambiguous + self.refused_unconfirmed
 
 
 def whitened_log_power(x: Array, whiten_bins: int) -> Array:
@@ -107,6 +120,16 @@ def line_score(L: Array, f1_hz: Array, harmonics: tuple[int, ...], bin_hz: float
     return np.where(terms > 0, score / np.maximum(terms, 1.0), -np.inf)
 
 
+def channel_weights(k_score_ch: Array, j: int) -> Array:
+    """Weights (sum 1) of the channels from their k evidence ``k_score_ch`` (channels, candidates)
+    at the chosen candidate ``j``: each channel's score there above its own median (zero where not
+    above), the matched filter's weight of a channel whose noise is that of the others (whitened);
+    equal weights where no channel shows the line."""
+    c = np.maximum(k_score_ch[:, j] - np.median(k_score_ch, axis=1), 0.0)
+    total = float(c.sum())
+    return c / total if total > 0.0 else np.full(k_score_ch.shape[0], 1.0 / k_score_ch.shape[0])
+
+
 def contrast(mean: Array) -> tuple[int, float]:
     """(index of the best candidate, its score above the median of the scored candidates)."""
     j = int(np.argmax(mean))
@@ -133,8 +156,9 @@ class WheelLine:
         # candidates (offset now, drift rate): track(t) - v(t) = d + r (t - t_now)
         self._d_grid, self._r_grid = (g.ravel() for g in np.meshgrid(d, r))
         self._d_edge = (np.abs(self._d_grid) >= cfg.offset_range_mps - 1e-9)
-        self._k_score = np.zeros_like(self._k_grid)
+        self._k_score = np.zeros((N_CHANNELS, self._k_grid.size))  # per channel, summed over the columns
         self._k_cols = 0
+        self._w = np.full(N_CHANNELS, 1.0 / N_CHANNELS)  # channel weights (channel_weights)
         # configured: fixed; else the one learned on earlier drives (persisted) until this drive's own evidence is in
         self._k_fixed = cfg.k_hz_per_mps > 0.0
         self.k_hz_per_mps = float(cfg.k_hz_per_mps) if self._k_fixed else float(k_hz_per_mps)
@@ -149,16 +173,22 @@ class WheelLine:
         self._imu.reset()
         self._nav.reset()
         self._since_hop = 0
-        # (whitened log power averaged over the channels, and at the column's centre: time, track speed, the
+        # (whitened log power per channel (bins, channels), and at the column's centre: time, track speed, the
         # filter's speed)
         self._cols: deque[tuple[Array, float, float, float]] = deque(maxlen=self._seg_cols)
         self._since_update = 0
         self._last_t = -math.inf
         self._epoch: int | None = None
+        self._candidate: tuple[float, float] | None = None  # (time, offset) of the last segment that passed
 
     @property
     def k_known(self) -> bool:
         return self.k_hz_per_mps > 0.0
+
+    @property
+    def channel_weights(self) -> Array:
+        """The weights of gx gy gz ax ay az in the measurements (equal until learned)."""
+        return self._w.copy()
 
     def push(self, t_s: float, omega_b: Array, f_b: Array, track: SpeedTrack) -> WheelLineSpeed | None:
         """One IMU sample (any fixed axes) and the navigator's speed track; a measurement when one is due."""
@@ -183,13 +213,13 @@ class WheelLine:
     def _column(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
         cfg = self.cfg
         n = cfg.window_samples
-        L = whitened_log_power(self._imu.view()[0], cfg.whiten_bins).mean(axis=1)  # (bins,): see line_score
+        W = whitened_log_power(self._imu.view()[0], cfg.whiten_bins)  # (bins, channels)
         nav = self._nav.view()[0]  # oldest first
         track_c, fused_c, aided_c = nav[n // 2]  # at the spectrum's centre
         self.counters.columns += 1
-        self._cols.append((L, t_s - (n - 1 - n // 2) / self.rate_hz, float(track_c), float(fused_c)))
-        if aided_c and nav[-1, 2] and fused_c >= cfg.min_speed_mps and not self._k_fixed:
-            self._learn_k(L, float(fused_c))
+        self._cols.append((W, t_s - (n - 1 - n // 2) / self.rate_hz, float(track_c), float(fused_c)))
+        if aided_c and nav[-1, 2] and fused_c >= cfg.min_speed_mps:
+            self._learn_k(W, float(fused_c))
         self._since_update += 1
         if track.gnss_aided and not cfg.use_with_gnss:
             return None
@@ -200,21 +230,29 @@ class WheelLine:
         self._since_update = 0
         return self._measure(t_s, track)
 
-    def _learn_k(self, L: Array, speed_mps: float) -> None:
-        """Add one column's evidence for each candidate k (the filter's speed taken as true)."""
+    def _learn_k(self, W: Array, speed_mps: float) -> None:
+        """Add one column's evidence for each candidate k and channel (the filter's speed taken as true);
+        k (unless configured) and the channel weights once ``k_learn_s`` of it are in."""
         cfg = self.cfg
-        score = line_score(L[None], self._k_grid[None, :] * speed_mps, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
-        self._k_score += np.where(np.isfinite(score), score, 0.0)
+        f1 = np.broadcast_to(self._k_grid * speed_mps, (N_CHANNELS, self._k_grid.size))
+        for c in range(N_CHANNELS):  # each channel as a one-column spectrogram
+            score = line_score(W[None, :, c], f1[c : c + 1], cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
+            self._k_score[c] += np.where(np.isfinite(score), score, 0.0)
         self._k_cols += 1
         self.counters.k_columns += 1
-        if self._k_cols * cfg.hop_samples / self.rate_hz >= cfg.k_learn_s:
-            j, c = contrast(self._k_score / self._k_cols)
+        if self._k_cols * cfg.hop_samples / self.rate_hz < cfg.k_learn_s:
+            return
+        if not self._k_fixed:
+            j, c = contrast(self._k_score.mean(axis=0) / self._k_cols)
             if c >= cfg.min_contrast and 0 < j < self._k_grid.size - 1:
                 self.k_hz_per_mps = float(self._k_grid[j])
+        if cfg.weight_channels and self.k_known:
+            j = int(np.argmin(np.abs(self._k_grid - self.k_hz_per_mps)))
+            self._w = channel_weights(self._k_score, j)
 
     def _measure(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
         cfg = self.cfg
-        L = np.stack([c[0] for c in self._cols])
+        L = np.stack([c[0] for c in self._cols]) @ self._w  # (columns, bins): the channels weighted
         tc = np.array([c[1] for c in self._cols]) - t_s
         tr = np.array([c[2] for c in self._cols])
         moving = np.array([c[3] for c in self._cols]) >= cfg.min_speed_mps
@@ -237,5 +275,13 @@ class WheelLine:
             self.counters.refused_edge += 1
             return None
         d = d_prior + float(self._d_grid[j])
+        # confirmed by the segment before: the offset of a drifting track moves little in update_every_s, a
+        # line mistaken for another (or a drift not resolved) moves it more
+        prev, self._candidate = self._candidate, (t_s, d)
+        if cfg.confirm_mps > 0.0 and (
+            prev is None or t_s - prev[0] > 1.5 * cfg.update_every_s or abs(d - prev[1]) > cfg.confirm_mps
+        ):
+            self.counters.refused_unconfirmed += 1
+            return None
         self.counters.measurements += 1
         return WheelLineSpeed(t_s, track.track_mps - d, cfg.sigma_mps, d, c, self.k_hz_per_mps)

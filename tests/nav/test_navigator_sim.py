@@ -366,3 +366,44 @@ def test_config_builds_from_a_mapping_and_refuses_unknown_keys():
         build(NavConfig, {"nhc": {"sigmaa": 0.2}}, source="nav.yaml")
     with pytest.raises(ValueError, match="fix_types"):
         Navigator(build(NavConfig, {"gnss": {"fix_types": ["rtk_fixd"]}}))
+
+
+@pytest.mark.parametrize("at_once", [True, False])
+def test_a_wheel_line_speed_far_from_an_overconfident_filter(outage_runs, at_once):
+    """In the outage a pseudo-odometer 1 m/s too high (its sigma 0.3 claims better) has pulled the
+    filter's speed off; then the wheel line's right speed comes, once. The line is validated before
+    it reaches the filter (gating.inflate_at_once_kinds): its first rejection already grows the
+    velocity variances and it is taken. Without that it is refused (a lone measurement never makes
+    the soft_after run of rejections) and the filter stays off."""
+    import dataclasses
+
+    res, cfg, a, L, _, _ = outage_runs
+    gating = dataclasses.replace(cfg.gating, inflate_at_once_kinds=("wheel_line",) if at_once else ())
+    nav = Navigator(dataclasses.replace(cfg, gating=gating))
+    t, W, A = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b
+    spd = res.truth.speed_mps
+    t_line = a + 30.0
+    gi, err_before, err_after = 0, None, None
+    for k in range(t.size):
+        if t[k] > t_line + 1.0:
+            break
+        while gi < len(res.gnss) and res.gnss[gi].t_s <= t[k]:
+            nav.add_gnss(res.gnss[gi])
+            gi += 1
+        nav.set_stationary(t[k], bool(spd[k] < 0.01))
+        if k % 5 == 0 and t[k] < t_line:
+            nav.add_speed(t[k], spd[k] + (1.0 if t[k] >= a else 0.0), 0.3, "pseudo")
+        if abs(t[k] - t_line) < 0.01:
+            err_before = nav.solution.speed_mps - spd[k]
+            nav.add_speed(t[k], float(spd[k]), 0.15, "wheel_line")
+        nav.add_imu(t[k], W[k], A[k])
+        if err_before is not None and err_after is None:
+            err_after = nav.solution.speed_mps - spd[k]
+    h = nav.health
+    print(f"\nat once {at_once}: speed error before the line {err_before:+.2f} m/s, after {err_after:+.2f}; "
+          f"line accepted {h['wheel_line'].accepted}, inflations {h.counters['gate_inflations']}")
+    assert err_before > 0.5  # the pseudo-odometer pulled the filter off
+    if at_once:
+        assert h.counters["gate_inflations"] == 1 and abs(err_after) < 0.3
+    else:
+        assert h["wheel_line"].accepted == 0 and err_after > 0.5

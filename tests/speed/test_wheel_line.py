@@ -72,6 +72,36 @@ def test_no_line_no_k_and_no_measurement():
     assert wl.counters.refused_contrast > 0 and wl.counters.measurements == 0
 
 
+def test_a_line_on_one_channel_is_found_by_weighting_the_channels():
+    """The line on gz only (the other five channels noise): averaged, the six channels bury it;
+    weighted by the evidence learned with GNSS, the weights go to gz and the line measures."""
+    t, v, imu = _drive(line_amp=0.0)
+    phase = 2 * np.pi * np.cumsum(K_TRUE * v) / RATE
+    imu[:, 2] += 0.06 * (np.sin(phase) + 0.7 * np.sin(2 * phase))
+    averaged = WheelLine(WheelLineConfig(enabled=True, weight_channels=False), RATE)
+    assert not _run(averaged, t, v, imu) and averaged.counters.refused_contrast > 0
+    wl = WheelLine(WheelLineConfig(enabled=True), RATE)
+    out = _run(wl, t, v, imu)
+    assert abs(wl.k_hz_per_mps - K_TRUE) <= 0.005, wl.k_hz_per_mps
+    assert wl.channel_weights[2] > 0.9 and abs(wl.channel_weights.sum() - 1.0) < 1e-9, wl.channel_weights
+    assert len(out) >= 0.8 * (t[-1] - AIDED_S - 1.0) / wl.cfg.update_every_s
+    err = np.array([m.speed_mps - vv for _, vv, m in out])
+    assert np.median(np.abs(err)) < 0.05, err
+
+
+def test_a_measurement_is_made_only_when_the_segment_before_agrees():
+    """confirm_mps: a segment that passes is given only if the one before passed too and agrees; the
+    first of the outage (nothing before it) and the first after a refused one are held back."""
+    t, v, imu = _drive(line_amp=0.06)
+    unconfirmed = WheelLine(WheelLineConfig(enabled=True, k_hz_per_mps=K_TRUE, confirm_mps=0.0), RATE)
+    confirmed = WheelLine(WheelLineConfig(enabled=True, k_hz_per_mps=K_TRUE), RATE)
+    a, b = [tt for tt, _, _ in _run(unconfirmed, t, v, imu)], [tt for tt, _, _ in _run(confirmed, t, v, imu)]
+    every = confirmed.cfg.update_every_s
+    held = [x for i, x in enumerate(a) if i == 0 or x - a[i - 1] > 1.5 * every]  # no passing segment just before
+    assert held and a[0] in held and unconfirmed.counters.refused_unconfirmed == 0
+    assert b == [x for x in a if x not in held] and confirmed.counters.refused_unconfirmed == len(held)
+
+
 def test_a_gap_or_a_navigator_restart_starts_the_segment_again():
     t, v, imu = _drive(line_amp=0.06)
     cfg = WheelLineConfig(enabled=True, k_hz_per_mps=K_TRUE)
