@@ -19,7 +19,8 @@ How it is used (all of it on 50 Hz IMU samples, no model):
    at k above its median over the k candidates): once k is known the channels are combined with
    weights in proportion to that, a matched filter's weighting (``channel_weights``; on the gnssimu
    car the line is strong on gx, gz and ay and weak on az).
-   Until then, and with ``weight_channels`` off, the channels are averaged.
+   Until then, and with ``weight_channels`` off, the channels are averaged. (The weights are not
+   saved with k: each start learns them again, a k_learn_s of GNSS-aided driving.)
 3. Without GNSS, the line measures the speed *along the filter's own speed track*: the track is the
    navigator's forward speed with its filter corrections taken out
    (:meth:`odonetd.nav.navigator.Navigator.speed_track`), so over ``segment_s`` it follows the true
@@ -70,7 +71,7 @@ class WheelLineSpeed:
 @dataclass
 class WheelLineCounters:
     columns: int = 0  # spectrogram columns computed
-    k_columns: int = 0  # of them used to learn k
+    k_columns: int = 0  # of them used to learn k and the channel weights (GNSS-aided, moving)
     measurements: int = 0
     refused_contrast: int = 0  # segments where the line did not stand out
     refused_edge: int = 0  # best offset at the edge of the search range
