@@ -97,27 +97,32 @@ def whitened_log_power(x: Array, whiten_bins: int) -> Array:
     return logp - np.median(windows, axis=2)
 
 
-def line_score(L: Array, f1_hz: Array, harmonics: tuple[int, ...], bin_hz: float, f_lo: float, f_hi: float) -> Array:
+def line_score(
+    L: Array, f1_hz: Array, harmonics: tuple[int, ...], bin_hz: float, f_lo: float, f_hi: float, per_row: bool = False
+) -> Array:
     """Mean whitened log power at the harmonics of a fundamental, per candidate.
 
-    ``L`` (columns, bins): each column's whitened log power averaged over the channels (the channels
-    are scored at the same frequencies, so their mean is looked up once); ``f1_hz`` (columns,
+    ``L`` (columns, bins): each column's whitened log power (the channels weighted: they are scored
+    at the same frequencies, so their combination is looked up once); ``f1_hz`` (columns,
     candidates): the fundamental each candidate puts at each column. Terms outside [f_lo, f_hi] are
-    left out; a candidate without any is -inf. Linear interpolation between bins.
+    left out; a candidate without any is -inf. Linear interpolation between bins. ``per_row``: a
+    score per row of ``L`` (rows, candidates) instead of over all of them (candidates,): the rows are
+    then channels of one column (the k evidence per channel).
     """
     cols = np.arange(L.shape[0])[:, None]
     n_bins = L.shape[1]
-    score = np.zeros(f1_hz.shape[1])
-    terms = np.zeros(f1_hz.shape[1])
+    shape = f1_hz.shape if per_row else f1_hz.shape[1:]
+    score = np.zeros(shape)
+    terms = np.zeros(shape)
     for h in harmonics:
         f = h * f1_hz
         ok = (f >= f_lo) & (f <= f_hi)
         x = np.clip(f / bin_hz, 0.0, n_bins - 1.001)
         i0 = x.astype(int)
         w = x - i0
-        val = (1.0 - w) * L[cols, i0] + w * L[cols, i0 + 1]  # (columns, candidates)
-        score += np.where(ok, val, 0.0).sum(axis=0)
-        terms += ok.sum(axis=0)
+        val = np.where(ok, (1.0 - w) * L[cols, i0] + w * L[cols, i0 + 1], 0.0)  # (rows, candidates)
+        score += val if per_row else val.sum(axis=0)
+        terms += ok if per_row else ok.sum(axis=0)
     return np.where(terms > 0, score / np.maximum(terms, 1.0), -np.inf)
 
 
@@ -236,9 +241,8 @@ class WheelLine:
         k (unless configured) and the channel weights once ``k_learn_s`` of it are in."""
         cfg = self.cfg
         f1 = np.broadcast_to(self._k_grid * speed_mps, (N_CHANNELS, self._k_grid.size))
-        for c in range(N_CHANNELS):  # each channel as a one-column spectrogram
-            score = line_score(W[None, :, c], f1[c : c + 1], cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
-            self._k_score[c] += np.where(np.isfinite(score), score, 0.0)
+        score = line_score(W.T, f1, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi, per_row=True)  # (channels, k)
+        self._k_score += np.where(np.isfinite(score), score, 0.0)
         self._k_cols += 1
         self.counters.k_columns += 1
         if self._k_cols * cfg.hop_samples / self.rate_hz < cfg.k_learn_s:
