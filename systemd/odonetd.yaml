@@ -328,6 +328,10 @@ nav:
     # how well euler_deg is known: none (a guess), coarse (a few deg), fine (a fraction of a deg)
     # [one of none, coarse, fine]
     status: none
+    # std of euler_deg's pitch and yaw where it is known (e.g. the navigator's own after a
+    # calibration drive): the online states start with it; 0: the std of the status (init_sd_*)
+    # [deg; range 0.0 .. 30.0]
+    sd_deg: [0.0, 0.0]
     # refine the pitch and heading mounting angles online (2 filter states)
     online: true
     # initial std of the online states for status none [deg; range 0.01 .. 30.0]

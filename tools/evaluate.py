@@ -16,8 +16,10 @@ bus speed error in the outages and the reduction against NHC only.
 ``--model-per-drive DIR``: on a drive named NAME use ``DIR/<prefix>NAME/odonet.onnx`` (card beside
 it) where that file exists, e.g. a leave-one-drive-out model that never saw the drive; the other
 drives use ``--model`` (said on stderr and in the output: ``models`` in the JSON, one line in the
-table). ``outages --diagnose``: per outage, the network's speed error, the odometer scale/offset
-entering it and the bus speed error (:mod:`odonetd.evaluation.diagnosis`).
+table). ``--installation offline``: each run's mounting from the offline estimator instead of a
+calibration drive (:func:`odonetd.evaluation.runner.calibrated_installation`). ``outages
+--diagnose``: per outage, the network's speed error, the odometer scale/offset entering it and the
+bus speed error (:mod:`odonetd.evaluation.diagnosis`).
 
 A DRIVE_DIR is a drive folder (imu.csv, gnss.csv, speed_ref.csv, meta.yaml) or a folder of them.
 Progress goes to stderr; the result (a table, or one JSON object with --json) to stdout.
@@ -161,7 +163,7 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
     t0 = time.perf_counter()
     model_for, models = _per_drive(args, drives)  # refuse a bad model before minutes of work
     res = speed_experiment(drives, model_path=_model_path(args), progress=_progress, overrides=_overrides(args),
-                           model_for=model_for)  # fmt: skip
+                           model_for=model_for, installation=args.installation)  # fmt: skip
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
     if models is not None:
         res.doc["models"] = models
@@ -191,7 +193,7 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
     model_for, models = _per_drive(args, drives, load="pseudo_odo" in modes)  # refuse a bad model now
     res = outage_experiment(
         drives, args.outage_s, args.period_s, args.offsets_s, model_path=_model_path(args), modes=modes, progress=_progress,
-        overrides=_overrides(args), model_for=model_for,
+        overrides=_overrides(args), model_for=model_for, installation=args.installation,
     )
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
     if models is not None:
@@ -237,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--model-prefix", default="lodo-", help="folder name prefix for --model-per-drive (default lodo-)")
         p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
         p.add_argument("--plots", metavar="DIR", help="also write PNG figures into DIR")
+        p.add_argument("--installation", choices=("calibrated", "offline"), default="calibrated",
+                       help="mounting of each run: 'calibrated' (default), the navigator's at the end of a first nhc replay "
+                       "of the drive with the run's fixes (a box after one drive); 'offline', the offline estimator's")
         p.add_argument("--verbose", action="store_true", help="also show the core's log lines (state changes)")
         p.add_argument("--config", metavar="YAML", help="daemon config (partial) applied over the defaults and each "
                        "drive's installation (mounting, lever arms), e.g. to evaluate other nav settings")  # fmt: skip

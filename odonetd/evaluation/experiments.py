@@ -6,7 +6,10 @@
   at the antenna per outage and its RMS over outages (paper Table VI, Fig. 12).
 
 Both run the drives through :func:`odonetd.evaluation.runner.run_drive` (the daemon's processing
-core) and also return the traces, for the figures.
+core) and also return the traces, for the figures. ``installation``: ``"calibrated"`` (default) gives
+every run the mounting of a calibration drive with the fixes that run gets
+(:func:`odonetd.evaluation.runner.calibrated_installation`), ``"offline"`` the offline estimate
+(:func:`odonetd.evaluation.runner.installation_for`).
 """
 
 from __future__ import annotations
@@ -20,13 +23,22 @@ import numpy as np
 
 from odonetd.data.drive import Drive
 from odonetd.evaluation import metrics
-from odonetd.evaluation.runner import MODES, RunTrace, run_drive
+from odonetd.evaluation.runner import MODES, Installation, RunTrace, calibrated_installation, installation_for, run_drive
 from odonetd.evaluation.schedule import Outage, drive_first_fix_s, drive_outages, gnss_keep_mask, sequence_outages
 from odonetd.speed import metrics as speed_metrics
 
 Array = np.ndarray
 ProgressFn = Callable[[str], None]
 RunFn = Callable[..., RunTrace]
+INSTALLATIONS: tuple[str, ...] = ("calibrated", "offline")
+
+
+def _installation(kind: str, drive: Drive, keep_fix: Array | None, overrides: dict | None) -> Installation:
+    if kind == "calibrated":
+        return calibrated_installation(drive, keep_fix, overrides)
+    if kind == "offline":
+        return installation_for(drive)
+    raise ValueError(f"installation {kind!r} is not one of {', '.join(INSTALLATIONS)}")
 
 
 def _quiet(_: str) -> None:
@@ -115,6 +127,7 @@ def speed_experiment(
     run: RunFn = run_drive,
     overrides: dict | None = None,
     model_for: Mapping[str, Path] | None = None,
+    installation: str = "calibrated",
 ) -> SpeedResult:
     """The speed evaluation of issue 6 (all GNSS used, the daemon as shipped: ``pseudo_odo``).
 
@@ -128,14 +141,16 @@ def speed_experiment(
         t0 = time.perf_counter()
         progress(f"[{i}/{len(drives)}] {drive.name}: replaying {drive.imu.t_s[-1] - drive.imu.t_s[0]:.0f} s through the core")
         mp = _model_of(drive, model_path, model_for)
-        trace = run(drive, "pseudo_odo", keep_fix=None, model_path=mp, overrides=overrides)
+        inst = _installation(installation, drive, None, overrides)
+        trace = run(drive, "pseudo_odo", keep_fix=None, model_path=mp, overrides=overrides, installation=inst)
         s = speed_series(drive, trace)
         series.append(s)
         out.append({"name": drive.name, **speed_block(s), "filter_delay_s": trace.filter_delay_s,
                     "core_s": trace.wall_s, "installation": trace.installation,
                     "model": None if mp is None else str(mp)})  # fmt: skip
         progress(f"[{i}/{len(drives)}] {drive.name}: done in {time.perf_counter() - t0:.1f} s")
-    doc = {"drives": out, "overall": speed_block(series), "runtime_s": time.perf_counter() - t_all}
+    doc = {"drives": out, "overall": speed_block(series), "installation": installation,
+           "runtime_s": time.perf_counter() - t_all}  # fmt: skip
     return SpeedResult(doc, series)
 
 
@@ -194,6 +209,7 @@ def outage_experiment(
     run: RunFn = run_drive,
     overrides: dict | None = None,
     model_for: Mapping[str, Path] | None = None,
+    installation: str = "calibrated",
 ) -> OutageResult:
     """The outage evaluation of issue 6 (see :mod:`odonetd.evaluation.metrics` for the metric).
 
@@ -222,10 +238,15 @@ def outage_experiment(
         first_fix = drive_first_fix_s(drive)
         truth[drive.name] = (t_fix, ned_truth)
         keep = gnss_keep_mask(drive.gnss.t_s, outs)
+        t0 = time.perf_counter()
+        inst = _installation(installation, drive, keep, overrides)  # the same for the three modes
+        if installation == "calibrated":
+            progress(f"{drive.name} seq {seq}: calibration drive (nhc, the run's fixes) in {time.perf_counter() - t0:.1f} s")
         for mode in modes:
             k += 1
             t0 = time.perf_counter()
-            trace = run(drive, mode, keep_fix=keep, model_path=_model_of(drive, model_path, model_for), overrides=overrides)
+            trace = run(drive, mode, keep_fix=keep, model_path=_model_of(drive, model_path, model_for), overrides=overrides,
+                        installation=inst)  # fmt: skip
             t_est, ned_est = antenna_track(trace, origin)
             err = metrics.horizontal_errors(t_est, ned_est, t_fix, ned_truth)
             runs.append(OutageRun(drive.name, seq, mode, outs, t_fix, err, ned_est, t_est, trace))
@@ -252,6 +273,7 @@ def outage_experiment(
         m: metrics.reduction_pct(ref, doc["modes"][m]["rms_max_h_err_m"]) for m in modes if m != "nhc"
     }
     doc["schedule"] = {"outage_s": outage_s, "period_s": period_s, "offsets_s": list(offsets_s)}
+    doc["installation"] = installation
     doc["drives"] = list(drive_info.values())
     doc["drives_without_outages"] = skipped
     doc["runtime_s"] = time.perf_counter() - t_all

@@ -24,11 +24,19 @@ Aiding modes (issue 6), all configuration of the same core:
 - ``ref_odo``: as ``nhc``, plus the drive's reference speed at its own sample times as a wheel
   odometer (``nav.odometer.wheel_sigma_mps``, 0.1 m/s) through :meth:`ProcessingCore.add_wheel_speed`.
 
-The installation (what an installer would configure): the mounting from the offline estimator on
-the drive (:func:`odonetd.speed.dataset.drive_mounting`, the one the training data are cleaned
-with), status ``coarse`` with the online refinement on; the lever arms from meta.yaml where it
-states them (the simulator's ``sim:`` block, or a publisher's "lever arms (forward, right, down)
-IMU [..] m, GNSS antenna [..] m"), else zero.
+The installation (what an installer would configure, :func:`installation_for`): the mounting from
+the offline estimator on the drive (:func:`odonetd.speed.dataset.drive_mounting`, the one the
+training data are cleaned with), status ``coarse`` with the online refinement on; the lever arms
+from meta.yaml where it states them (the simulator's ``sim:`` block, or a publisher's "lever arms
+(forward, right, down) IMU [..] m, GNSS antenna [..] m"), else zero.
+
+The calibrated installation (:func:`calibrated_installation`, what the evaluation's experiments
+use by default): the same, with the mounting the core's own navigator holds at the end of a first
+replay of the drive in the ``nhc`` mode with the fixes the scored run gets (the mounting a box has
+in its state file after one drive with GNSS, :mod:`odonetd.persist`), with its std and the status
+the navigator gives it (the online refinement starts from them, ``nav.mounting.sd_deg``). The offline estimator finds the heading mounting only from braking, accelerating and
+turning: on the WID drives its yaw sigma is 1.5-4.3 deg and its yaws spread over 94.8-103.3 deg,
+where the navigator's (GNSS velocity against NHC) end at 95.9-98.8 deg.
 """
 
 from __future__ import annotations
@@ -94,6 +102,8 @@ class RunTrace:
     odo_offset_mps: Array = field(default_factory=lambda: np.zeros(0))
     stationary: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))  # the ZUPT switch in use
     model_path: str | None = None  # the model this run used (pseudo_odo), as given
+    # the navigator's mounting at the last initialised solution: (roll, pitch, yaw) rad, (pitch, yaw) stds rad, status
+    mounting_end: tuple[Array, Array, str] | None = None
 
 
 ProgressFn = Callable[[str], None]
@@ -115,6 +125,7 @@ class Installation:
     source: dict
     arw_deg_per_sqrt_h: float | None = None  # in-vehicle IMU noise measured at a standstill (None: defaults)
     vrw_mps_per_sqrt_h: float | None = None
+    mounting_sd_deg: tuple[float, float] | None = None  # std of the mounting's (pitch, yaw) where known (None: the status's)
 
     def describe(self) -> dict:
         from odonetd.nav.rotation import dcm_to_euler
@@ -126,6 +137,7 @@ class Installation:
             "lever_wheel_v_m": [round(float(v), 4) for v in self.lever_wheel_v],
             "arw_deg_per_sqrt_h": None if self.arw_deg_per_sqrt_h is None else round(self.arw_deg_per_sqrt_h, 3),
             "vrw_mps_per_sqrt_h": None if self.vrw_mps_per_sqrt_h is None else round(self.vrw_mps_per_sqrt_h, 3),
+            "mounting_sd_deg": None if self.mounting_sd_deg is None else [round(float(v), 3) for v in self.mounting_sd_deg],
             **self.source,
         }
 
@@ -184,13 +196,59 @@ def installation_for(drive: Drive) -> Installation:
     return inst
 
 
+_CALIBRATED_CACHE: dict[tuple, Installation] = {}
+
+
+def calibrated_installation(
+    drive: Drive, keep_fix: Array | None = None, overrides: dict | None = None, base: Installation | None = None
+) -> Installation:
+    """``base`` (default :func:`installation_for`) with the mounting of a calibration drive (module
+    docstring): the navigator's mounting at the end of ``drive`` replayed from ``base`` in the ``nhc``
+    mode with the fixes ``keep_fix`` leaves in (all if None) and the nav settings of ``overrides``.
+    Cached per drive, fixes and overrides (default base only). ``base`` itself where the replay ends
+    without a solution (no fix, no alignment)."""
+    import hashlib
+    import json
+
+    from odonetd.nav.rotation import euler_to_dcm
+
+    fixes = "all" if keep_fix is None else hashlib.sha256(np.ascontiguousarray(keep_fix, dtype=bool).tobytes()).hexdigest()
+    key = (str(drive.path.resolve()), float(drive.imu.t_s[0]), fixes, json.dumps(overrides or {}, sort_keys=True, default=str))
+    hit = _CALIBRATED_CACHE.get(key) if base is None else None
+    if hit is not None:
+        return hit
+    cache = base is None
+    base = installation_for(drive) if base is None else base
+    trace = run_drive(drive, "nhc", keep_fix=keep_fix, overrides=overrides, installation=base)
+    inst = base
+    if trace.mounting_end is not None:
+        euler, sd, status = trace.mounting_end
+        inst = Installation(
+            C_bv=euler_to_dcm(np.asarray(euler, dtype=float)),
+            mounting_status=status,
+            lever_gnss_v=base.lever_gnss_v,
+            lever_wheel_v=base.lever_wheel_v,
+            source={**base.source, "mounting_source": "calibration drive: the navigator's mounting at the end of an nhc "
+                    "replay of the drive with the run's fixes"},
+            arw_deg_per_sqrt_h=base.arw_deg_per_sqrt_h,
+            vrw_mps_per_sqrt_h=base.vrw_mps_per_sqrt_h,
+            mounting_sd_deg=(float(np.degrees(sd[0])), float(np.degrees(sd[1]))),
+        )  # fmt: skip
+    if cache:
+        _CALIBRATED_CACHE[key] = inst
+    return inst
+
+
 def drive_config(inst: Installation, model_path: Path | None = None, overrides: dict | None = None):
     """The daemon's :class:`odonetd.config.Config` for this installation (built by the config loader)."""
     from odonetd.config import config_from_mapping
     from odonetd.nav.rotation import dcm_to_euler
 
+    mounting: dict[str, Any] = {"euler_deg": [float(v) for v in np.degrees(dcm_to_euler(inst.C_bv))], "status": inst.mounting_status}
+    if inst.mounting_sd_deg is not None:  # the online states start with it
+        mounting["sd_deg"] = [max(float(v), 0.01) for v in inst.mounting_sd_deg]
     nav: dict[str, Any] = {
-        "mounting": {"euler_deg": [float(v) for v in np.degrees(dcm_to_euler(inst.C_bv))], "status": inst.mounting_status},
+        "mounting": mounting,
         "lever_arms": {
             "gnss_antenna_v_m": [float(v) for v in inst.lever_gnss_v],
             "wheel_point_v_m": [float(v) for v in inst.lever_wheel_v],
@@ -309,15 +367,17 @@ def run_drive(
     keep_fix: Array | None = None,
     model_path: Path | None = None,
     overrides: dict | None = None,
+    installation: Installation | None = None,
 ) -> RunTrace:
-    """Replay ``drive`` through the processing core in ``mode`` (see module docstring)."""
+    """Replay ``drive`` through the processing core in ``mode`` (see module docstring) with
+    ``installation`` (default :func:`installation_for`)."""
     from firmware_protocol import can_frames as cf
     from odonetd.core import CoreSample, ProcessingCore
     from odonetd.io.drive_stream import StreamTiming
 
     if mode not in MODES:
         raise ValueError(f"run_drive: mode {mode!r} is not one of {', '.join(MODES)}")
-    inst = installation_for(drive)
+    inst = installation_for(drive) if installation is None else installation
     use_model = mode == "pseudo_odo"
     if use_model and model_path is None:
         raise InputRefused("the pseudo_odo mode needs a model (--model)")
@@ -352,6 +412,7 @@ def run_drive(
     nan3 = np.full(3, np.nan)
     nan33 = np.full((3, 3), np.nan)
     core: ProcessingCore | None = None
+    last_sol: list = [None]
 
     def on_sample(s: CoreSample) -> None:
         nonlocal wheel_next
@@ -360,6 +421,7 @@ def run_drive(
         sol = s.solution
         ts.append(s.t_s)
         if sol is not None and sol.initialised:
+            last_sol[0] = sol
             llh.append(sol.llh)
             C_bn.append(sol.C_bn)
             odo.append((sol.speed_mps, sol.odo_scale, sol.odo_offset_mps, float(sol.stationary)))
@@ -426,4 +488,7 @@ def run_drive(
         odo_offset_mps=odoarr[:, 2],
         stationary=odoarr[:, 3] > 0.5,
         model_path=str(model_path) if use_model else None,
-    )
+        mounting_end=None if last_sol[0] is None else (
+            np.array(last_sol[0].mounting_euler_rad, dtype=float), np.array(last_sol[0].mounting_sd_rad, dtype=float),
+            str(last_sol[0].mounting_status)),
+    )  # fmt: skip

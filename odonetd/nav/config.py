@@ -259,6 +259,11 @@ class MountingConfig:
     status: Literal["none", "coarse", "fine"] = param(
         "none", doc="how well euler_deg is known: none (a guess), coarse (a few deg), fine (a fraction of a deg)"
     )
+    sd_deg: tuple[float, float] = param(
+        (0.0, 0.0), lo=0.0, hi=30.0, unit="deg",
+        doc="std of euler_deg's pitch and yaw where it is known (e.g. the navigator's own after a calibration drive): the "
+        "online states start with it; 0: the std of the status (init_sd_*)",
+    )  # fmt: skip
     online: bool = param(True, doc="refine the pitch and heading mounting angles online (2 filter states)")
     init_sd_none_deg: float = param(5.0, lo=0.01, hi=30.0, unit="deg", doc="initial std of the online states for status none")
     init_sd_coarse_deg: float = param(2.0, lo=0.01, hi=30.0, unit="deg", doc="initial std for status coarse")

@@ -234,7 +234,7 @@ class Navigator:
         self._sd_bg0 = imu.gyro_bias_init_sd_deg_per_s * DEG
         self._sd_ba0 = imu.accel_bias_init_sd_mps2
         self._bias_restored = False
-        self._mount_sd0 = None
+        self._mount_sd0 = tuple(float(v) * DEG for v in m.sd_deg) if min(m.sd_deg) > 0.0 else None
         self._odo_sd0 = (cfg.odometer.scale_init_sd, cfg.odometer.offset_init_sd_mps)
         if initial is not None:
             self._b_g0 = np.array(initial.gyro_bias_rad_s)
@@ -250,8 +250,6 @@ class Navigator:
             self._odo_scale = initial.odo_scale
             self._odo_offset = initial.odo_offset_mps
             self._odo_sd0 = (max(initial.odo_scale_sd, 1e-4), max(initial.odo_offset_sd_mps, 1e-3))
-        if C_bv is not None:
-            self.set_mounting(C_bv, mounting_status or "coarse")
 
         # continuous process noise densities (var/s) per error state
         q = np.zeros(ekf.N)
@@ -282,6 +280,8 @@ class Navigator:
         self._mode = FusionMode.INITIALISING
         self._state: NavState | None = None
         self._ekf: Ekf | None = None
+        if C_bv is not None:  # a mounting given (an estimator's) replaces the config's and the restored one
+            self.set_mounting(C_bv, mounting_status or "coarse")
         self._imu_prev: ImuSample | None = None
         self._inc_prev = Increment.zero()
         self._C_bn = np.eye(3)

@@ -368,6 +368,20 @@ def test_config_builds_from_a_mapping_and_refuses_unknown_keys():
         Navigator(build(NavConfig, {"gnss": {"fix_types": ["rtk_fixd"]}}))
 
 
+def test_a_configured_mounting_std_replaces_the_status_default():
+    from odonetd.params import ConfigError, build
+
+    by_status = Navigator(build(NavConfig, {"mounting": {"status": "coarse"}})).persisted().mounting_sd_rad
+    assert np.allclose(np.degrees(by_status), NavConfig().mounting.init_sd_coarse_deg)
+    cfg = build(NavConfig, {"mounting": {"status": "coarse", "sd_deg": [0.4, 0.7]}})
+    assert np.allclose(np.degrees(Navigator(cfg).persisted().mounting_sd_rad), [0.4, 0.7])
+    # a mounting given at construction (an estimator's) brings its own std, not the config's
+    assert np.allclose(np.degrees(Navigator(cfg, C_bv=np.eye(3), mounting_status="fine").persisted().mounting_sd_rad),
+                       NavConfig().mounting.init_sd_fine_deg)  # fmt: skip
+    with pytest.raises(ConfigError, match=r"mounting.sd_deg\[1\]"):
+        build(NavConfig, {"mounting": {"sd_deg": [0.4, -1.0]}}, source="nav.yaml")
+
+
 @pytest.mark.parametrize("at_once", [True, False])
 def test_a_wheel_line_speed_far_from_an_overconfident_filter(outage_runs, at_once):
     """In the outage a pseudo-odometer 1 m/s too high (its sigma 0.3 claims better) has pulled the

@@ -1,0 +1,68 @@
+"""The evaluation's calibrated installation: the mounting a calibration drive leaves the navigator with
+(:func:`odonetd.evaluation.runner.calibrated_installation`), on a simulated drive whose mounting is known."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from odonetd.data.drive import load_drive
+from odonetd.evaluation.runner import calibrated_installation, installation_for
+from odonetd.nav.rotation import dcm_to_euler, euler_to_dcm
+from odonetd.sim import GnssConfig, ImuErrors, LeverArms, Scenario, accelerate, brake, cruise, simulate, stop, to_drive_folder, turn
+
+TRUE_MOUNTING_DEG = np.array([0.0, 2.0, -3.0])
+
+
+def _yaw_error_deg(C_bv: np.ndarray) -> float:
+    err = np.degrees(dcm_to_euler(C_bv)[2]) - TRUE_MOUNTING_DEG[2]
+    return float((err + 180.0) % 360.0 - 180.0)
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    segs = (stop(6.0), accelerate(10.0, 2.0), cruise(6.0), turn(90, radius_m=25.0), cruise(5.0), brake(3.0, 2.0),
+            turn(-90, radius_m=15.0), accelerate(9.0, 2.0), turn(-120, radius_m=30.0), cruise(6.0), turn(100, radius_m=20.0),
+            cruise(5.0), brake(0.0, 2.5), stop(4.0))  # fmt: skip
+    res = simulate(
+        Scenario("calibration_drive", segs, heading0_rad=0.3),
+        ImuErrors.consumer_mems(),
+        GnssConfig(),
+        mounting=np.radians(TRUE_MOUNTING_DEG),
+        lever_arms=LeverArms((1.2, 0.0, -0.8), (0.0, 0.0, 0.0)),
+        t0_s=1000.0,
+        seed=5,
+    )
+    return load_drive(to_drive_folder(res, tmp_path_factory.mktemp("drives") / "sim_calibration"))
+
+
+def test_a_calibration_drive_corrects_a_wrong_heading_mounting(drive):
+    offline = installation_for(drive)
+    # an installer's mounting 4 deg off in heading (twice the std of the 'coarse' status it is given with)
+    wrong = dataclasses.replace(
+        offline, C_bv=euler_to_dcm(np.radians(TRUE_MOUNTING_DEG + [0.0, 0.0, 4.0])), mounting_status="coarse"
+    )
+    cal = calibrated_installation(drive, base=wrong)
+    assert abs(_yaw_error_deg(wrong.C_bv)) == pytest.approx(4.0, abs=1e-6)
+    assert abs(_yaw_error_deg(cal.C_bv)) < 1.0, np.degrees(dcm_to_euler(cal.C_bv))
+    assert cal.mounting_status in ("coarse", "fine")
+    assert cal.source["mounting_source"].startswith("calibration drive")
+    assert len(cal.mounting_sd_deg) == 2 and max(cal.mounting_sd_deg) < 2.0
+    assert cal.describe()["mounting_sd_deg"] == [round(v, 3) for v in cal.mounting_sd_deg]
+    # the lever arms and the IMU noise are the base's
+    assert np.array_equal(cal.lever_gnss_v, wrong.lever_gnss_v) and cal.arw_deg_per_sqrt_h == wrong.arw_deg_per_sqrt_h
+
+
+def test_the_calibration_uses_only_the_fixes_it_is_given(drive):
+    offline = installation_for(drive)
+    none = calibrated_installation(drive, keep_fix=np.zeros(drive.gnss.t_s.size, dtype=bool))
+    assert none is offline  # no fix: no solution, nothing learned, the base as it was
+    # the fixes of the first 20 s only: what it learned before them, not the mounting of the whole drive
+    early = calibrated_installation(drive, keep_fix=drive.gnss.t_s < drive.gnss.t_s[0] + 20.0)
+    full = calibrated_installation(drive)
+    assert not np.allclose(early.C_bv, full.C_bv)
+    assert calibrated_installation(drive) is full  # cached per drive and fixes
+    assert math.isfinite(_yaw_error_deg(full.C_bv))
