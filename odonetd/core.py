@@ -252,8 +252,9 @@ class ProcessingCore:
         self.time = TimeSync(cfg.time)
         self.pseudo = PseudoOdometer(self.model, cfg.speed) if self.model is not None else None
         wl = cfg.speed.wheel_line
-        k0 = saved.wheel_line_k_hz_per_mps if saved is not None else 0.0  # learned on earlier drives of this car
-        self.wheel_line = WheelLine(wl, cfg.speed.model.sample_rate_hz, k0) if wl.enabled else None
+        # k and the channel weights learned on earlier drives of this car
+        k0, w0 = (saved.wheel_line_k_hz_per_mps, saved.wheel_line_channel_weights) if saved is not None else (0.0, ())
+        self.wheel_line = WheelLine(wl, cfg.speed.model.sample_rate_hz, k0, w0 if k0 > 0.0 else ()) if wl.enabled else None
         self.nav = Navigator(cfg.nav, initial=saved)
         self.nav_running = False
         self._c = _Counters()
@@ -275,10 +276,12 @@ class ProcessingCore:
 
     def persisted_state(self) -> PersistedNavState:
         """What to save now: the running filter's estimate, else what it started from; with the
-        wheel line's k, where it knows one."""
+        wheel line's k and channel weights, where it knows them."""
         state = self.nav.persisted() if self.nav_running or self._saved is None else self._saved
-        if self.wheel_line is not None and self.wheel_line.k_known:
-            state = replace(state, wheel_line_k_hz_per_mps=self.wheel_line.k_hz_per_mps)
+        wl = self.wheel_line
+        if wl is not None and wl.k_known:
+            w = tuple(float(x) for x in wl.channel_weights) if wl.weights_learned else state.wheel_line_channel_weights
+            state = replace(state, wheel_line_k_hz_per_mps=wl.k_hz_per_mps, wheel_line_channel_weights=w)
         return state
 
     def persisted(self) -> dict:

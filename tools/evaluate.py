@@ -18,6 +18,8 @@ it) where that file exists, e.g. a leave-one-drive-out model that never saw the 
 drives use ``--model`` (said on stderr and in the output: ``models`` in the JSON, one line in the
 table). ``--installation offline``: each run's mounting from the offline estimator instead of a
 calibration drive (:func:`odonetd.evaluation.runner.calibrated_installation`). ``outages
+--box-state learned``: each run starts from what the core saved after a first run of the same mode
+with the same fixes (a box that has driven the car before) instead of nothing. ``outages
 --diagnose``: per outage, the network's speed error, the odometer scale/offset entering it and the
 bus speed error (:mod:`odonetd.evaluation.diagnosis`).
 
@@ -193,7 +195,7 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
     model_for, models = _per_drive(args, drives, load="pseudo_odo" in modes)  # refuse a bad model now
     res = outage_experiment(
         drives, args.outage_s, args.period_s, args.offsets_s, model_path=_model_path(args), modes=modes, progress=_progress,
-        overrides=_overrides(args), model_for=model_for, installation=args.installation,
+        overrides=_overrides(args), model_for=model_for, installation=args.installation, box_state=args.box_state,
     )
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
     if models is not None:
@@ -256,6 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offsets-s", type=_offsets, default=[60.0, 120.0, 180.0],
                    help="first outage start after the first fix, one sequence per offset (default 60,120,180)")  # fmt: skip
     p.add_argument("--modes", type=_modes, default=None, help="aiding modes to run (default nhc,pseudo_odo,ref_odo)")
+    p.add_argument("--box-state", choices=("fresh", "learned"), default="fresh",
+                   help="'fresh' (default): every run starts with nothing saved (a new box); 'learned': from what the core "
+                   "saved after a first run of the same mode with the same fixes (a box that has driven the car before)")
     p.add_argument("--diagnose", action="store_true", help="also the pseudo_odo per-outage speed errors and odometer "
                    "states (odonetd.evaluation.diagnosis; JSON key diagnosis)")  # fmt: skip
     p.set_defaults(func=cmd_outages)

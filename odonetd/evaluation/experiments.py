@@ -9,7 +9,11 @@ Both run the drives through :func:`odonetd.evaluation.runner.run_drive` (the dae
 core) and also return the traces, for the figures. ``installation``: ``"calibrated"`` (default) gives
 every run the mounting of a calibration drive with the fixes that run gets
 (:func:`odonetd.evaluation.runner.calibrated_installation`), ``"offline"`` the offline estimate
-(:func:`odonetd.evaluation.runner.installation_for`).
+(:func:`odonetd.evaluation.runner.installation_for`). ``box_state`` (outages): ``"fresh"`` (default)
+starts every run with nothing saved, a new box; ``"learned"`` starts it from what the core saved at
+the end of a first run of the same mode with the same fixes (biases, mounting, odometer calibration,
+the wheel line's k and channel weights: a box that has driven the car once before, on this drive
+with the outages' fixes left out).
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ Array = np.ndarray
 ProgressFn = Callable[[str], None]
 RunFn = Callable[..., RunTrace]
 INSTALLATIONS: tuple[str, ...] = ("calibrated", "offline")
+BOX_STATES: tuple[str, ...] = ("fresh", "learned")
 
 
 def _installation(kind: str, drive: Drive, keep_fix: Array | None, overrides: dict | None) -> Installation:
@@ -210,12 +215,15 @@ def outage_experiment(
     overrides: dict | None = None,
     model_for: Mapping[str, Path] | None = None,
     installation: str = "calibrated",
+    box_state: str = "fresh",
 ) -> OutageResult:
     """The outage evaluation of issue 6 (see :mod:`odonetd.evaluation.metrics` for the metric).
 
     ``model_for``: drive name -> model for the ``pseudo_odo`` runs on that drive instead of
     ``model_path``; each drive's entry in ``drives`` names the model it used (``model``).
     """
+    if box_state not in BOX_STATES:
+        raise ValueError(f"box_state {box_state!r} is not one of {', '.join(BOX_STATES)}")
     rows: dict[str, list[dict[str, Any]]] = {m: [] for m in modes}
     runs: list[OutageRun] = []
     truth: dict[str, tuple[Array, Array]] = {}
@@ -245,8 +253,11 @@ def outage_experiment(
         for mode in modes:
             k += 1
             t0 = time.perf_counter()
-            trace = run(drive, mode, keep_fix=keep, model_path=_model_of(drive, model_path, model_for), overrides=overrides,
-                        installation=inst)  # fmt: skip
+            mp = _model_of(drive, model_path, model_for)
+            saved = None
+            if box_state == "learned":  # the box's first drive, then the scored one from what it saved
+                saved = run(drive, mode, keep_fix=keep, model_path=mp, overrides=overrides, installation=inst).persisted_end
+            trace = run(drive, mode, keep_fix=keep, model_path=mp, overrides=overrides, installation=inst, saved=saved)
             t_est, ned_est = antenna_track(trace, origin)
             err = metrics.horizontal_errors(t_est, ned_est, t_fix, ned_truth)
             runs.append(OutageRun(drive.name, seq, mode, outs, t_fix, err, ned_est, t_est, trace))
@@ -274,6 +285,7 @@ def outage_experiment(
     }
     doc["schedule"] = {"outage_s": outage_s, "period_s": period_s, "offsets_s": list(offsets_s)}
     doc["installation"] = installation
+    doc["box_state"] = box_state
     doc["drives"] = list(drive_info.values())
     doc["drives_without_outages"] = skipped
     doc["runtime_s"] = time.perf_counter() - t_all

@@ -104,6 +104,8 @@ class RunTrace:
     model_path: str | None = None  # the model this run used (pseudo_odo), as given
     # the navigator's mounting at the last initialised solution: (roll, pitch, yaw) rad, (pitch, yaw) stds rad, status
     mounting_end: tuple[Array, Array, str] | None = None
+    # what the core would save at the end (odonetd.persist: biases, mounting, odometer calibration, wheel line)
+    persisted_end: Any = None
 
 
 ProgressFn = Callable[[str], None]
@@ -368,9 +370,12 @@ def run_drive(
     model_path: Path | None = None,
     overrides: dict | None = None,
     installation: Installation | None = None,
+    saved: Any = None,
 ) -> RunTrace:
     """Replay ``drive`` through the processing core in ``mode`` (see module docstring) with
-    ``installation`` (default :func:`installation_for`)."""
+    ``installation`` (default :func:`installation_for`), the core starting from the state file
+    ``saved`` (a :class:`odonetd.nav.navigator.PersistedNavState`, e.g. an earlier run's
+    ``persisted_end``; default none, a new box)."""
     from firmware_protocol import can_frames as cf
     from odonetd.core import CoreSample, ProcessingCore
     from odonetd.io.drive_stream import StreamTiming
@@ -445,7 +450,7 @@ def run_drive(
                     core.add_wheel_speed(float(t_wheel[wheel_next]), float(v_wheel[wheel_next]))
                 wheel_next += 1
 
-    core = ProcessingCore(cfg, model, on_sample=on_sample)
+    core = ProcessingCore(cfg, model, saved=saved, on_sample=on_sample)
     t_bus: list[float] = []
     v_bus: list[float] = []
     t0 = time.perf_counter()
@@ -491,4 +496,5 @@ def run_drive(
         mounting_end=None if last_sol[0] is None else (
             np.array(last_sol[0].mounting_euler_rad, dtype=float), np.array(last_sol[0].mounting_sd_rad, dtype=float),
             str(last_sol[0].mounting_status)),
+        persisted_end=core.persisted_state(),
     )  # fmt: skip

@@ -152,6 +152,8 @@ class PersistedNavState:
     # the wheel line's k (odonetd.speed.wheel_line; kept by the core, not used by the navigator); 0 = not learned.
     # Optional in the file: a state saved before it existed loads with 0
     wheel_line_k_hz_per_mps: float = 0.0
+    # and its weights of gx gy gz ax ay az (sum 1); () = not learned. Optional in the file too
+    wheel_line_channel_weights: tuple[float, ...] = ()
 
     VERSION = 1
 
@@ -180,16 +182,22 @@ class PersistedNavState:
                     raise ValueError(f"{source}: field '{k}' is {v!r}, not none/coarse/fine")
                 kw[k] = v
                 continue
-            n = {"gyro_bias_rad_s": 3, "accel_bias_mps2": 3, "mounting_euler_rad": 3, "mounting_sd_rad": 2}.get(k)
+            n = {"gyro_bias_rad_s": 3, "accel_bias_mps2": 3, "mounting_euler_rad": 3, "mounting_sd_rad": 2,
+                 "wheel_line_channel_weights": 6}.get(k)  # fmt: skip
             vals = v if n else [v]
+            if k == "wheel_line_channel_weights" and isinstance(v, (list, tuple)) and len(v) == 0:
+                kw[k] = ()
+                continue
             if not isinstance(vals, (list, tuple)) or len(vals) != (n or 1):
                 raise ValueError(f"{source}: field '{k}' is {v!r}, expected {n or 1} number(s)")
             for x in vals:
                 if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
                     raise ValueError(f"{source}: field '{k}' is {v!r}, not finite numbers")
-            if k.endswith("_sd") or "_sd_" in k or k == "wheel_line_k_hz_per_mps":
+            if k.endswith("_sd") or "_sd_" in k or k.startswith("wheel_line_"):
                 if any(x < 0 for x in vals):
                     raise ValueError(f"{source}: field '{k}' is {v!r}, it cannot be negative")
+            if k == "wheel_line_channel_weights" and sum(vals) <= 0:
+                raise ValueError(f"{source}: field '{k}' is {v!r}, its sum must be positive")
             kw[k] = tuple(float(x) for x in vals) if n else float(v)
         return cls(**kw)
 

@@ -19,8 +19,10 @@ How it is used (all of it on 50 Hz IMU samples, no model):
    at k above its median over the k candidates): once k is known the channels are combined with
    weights in proportion to that, a matched filter's weighting (``channel_weights``; on the gnssimu
    car the line is strong on gx, gz and ay and weak on az).
-   Until then, and with ``weight_channels`` off, the channels are averaged. (The weights are not
-   saved with k: each start learns them again, a k_learn_s of GNSS-aided driving.)
+   Until then, and with ``weight_channels`` off, the channels are averaged. k and the weights are
+   saved in the box's state (:class:`odonetd.nav.navigator.PersistedNavState`) and a start takes
+   them from there until its own evidence replaces them (a box that starts in a garage has both:
+   with k alone, a line carried by few axes is buried by the others, as on the gnssimu car).
 3. Without GNSS, the line measures the speed *along the filter's own speed track*: the track is the
    navigator's forward speed with its filter corrections taken out
    (:meth:`odonetd.nav.navigator.Navigator.speed_track`), so over ``segment_s`` it follows the true
@@ -47,6 +49,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -146,8 +149,11 @@ def contrast(mean: Array) -> tuple[int, float]:
 class WheelLine:
     """Spectrogram of the IMU, k learned with GNSS, speed measurements without (module docstring)."""
 
-    def __init__(self, cfg: WheelLineConfig, sample_rate_hz: float, k_hz_per_mps: float = 0.0) -> None:
-        """``k_hz_per_mps``: k learned before (the persisted state), 0 if none."""
+    def __init__(
+        self, cfg: WheelLineConfig, sample_rate_hz: float, k_hz_per_mps: float = 0.0, channel_weights: Sequence[float] = ()
+    ) -> None:
+        """``k_hz_per_mps`` and ``channel_weights``: k and the weights of gx gy gz ax ay az learned
+        before (the persisted state); 0 and () if none."""
         self.cfg = cfg
         self.rate_hz = float(sample_rate_hz)
         n = cfg.window_samples
@@ -165,6 +171,13 @@ class WheelLine:
         self._k_score = np.zeros((N_CHANNELS, self._k_grid.size))  # per channel, summed over the columns
         self._k_cols = 0
         self._w = np.full(N_CHANNELS, 1.0 / N_CHANNELS)  # channel weights (channel_weights)
+        self._w_learned = False  # the weights come from evidence (this drive's or a saved one), not the default
+        w0 = np.asarray(channel_weights, dtype=float).ravel()
+        if w0.size:
+            if w0.size != N_CHANNELS or not np.all(np.isfinite(w0)) or np.any(w0 < 0.0) or w0.sum() <= 0.0:
+                raise ValueError(f"WheelLine: channel_weights {w0.tolist()} are not {N_CHANNELS} non-negative numbers with a positive sum")
+            if cfg.weight_channels:
+                self._w, self._w_learned = w0 / w0.sum(), True
         # configured: fixed; else the one learned on earlier drives (persisted) until this drive's own evidence is in
         self._k_fixed = cfg.k_hz_per_mps > 0.0
         self.k_hz_per_mps = float(cfg.k_hz_per_mps) if self._k_fixed else float(k_hz_per_mps)
@@ -195,6 +208,11 @@ class WheelLine:
     def channel_weights(self) -> Array:
         """The weights of gx gy gz ax ay az in the measurements (equal until learned)."""
         return self._w.copy()
+
+    @property
+    def weights_learned(self) -> bool:
+        """The weights come from the line's evidence (this drive's, or restored), not the equal default."""
+        return self._w_learned
 
     def push(self, t_s: float, omega_b: Array, f_b: Array, track: SpeedTrack) -> WheelLineSpeed | None:
         """One IMU sample (any fixed axes) and the navigator's speed track; a measurement when one is due."""
@@ -253,7 +271,7 @@ class WheelLine:
                 self.k_hz_per_mps = float(self._k_grid[j])
         if cfg.weight_channels and self.k_known:
             j = int(np.argmin(np.abs(self._k_grid - self.k_hz_per_mps)))
-            self._w = channel_weights(self._k_score, j)
+            self._w, self._w_learned = channel_weights(self._k_score, j), True
 
     def _measure(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
         cfg = self.cfg

@@ -66,3 +66,25 @@ def test_the_calibration_uses_only_the_fixes_it_is_given(drive):
     assert not np.allclose(early.C_bv, full.C_bv)
     assert calibrated_installation(drive) is full  # cached per drive and fixes
     assert math.isfinite(_yaw_error_deg(full.C_bv))
+
+
+def test_a_learned_box_state_starts_each_run_from_what_a_first_run_saved(drive):
+    """``box_state="learned"``: each scored run starts from the state the core saved at the end of a
+    first run of the same mode with the same fixes (a box that has driven the car before)."""
+    from odonetd.evaluation.experiments import outage_experiment
+    from odonetd.evaluation.runner import run_drive
+
+    calls = []
+
+    def run(d, mode, **kw):
+        trace = run_drive(d, mode, **kw)
+        calls.append((mode, kw.get("keep_fix"), kw.get("saved"), trace))
+        return trace
+
+    res = outage_experiment([drive], 15.0, 40.0, [20.0], modes=("nhc",), run=run, box_state="learned")
+    assert res.doc["box_state"] == "learned" and res.doc["modes"]["nhc"]["outages"]
+    (first, scored) = calls
+    assert first[2] is None and scored[2] is first[3].persisted_end  # the first run's saved state, as saved
+    assert np.array_equal(first[1], scored[1])  # with the same fixes
+    with pytest.raises(ValueError, match="box_state"):
+        outage_experiment([drive], 15.0, 40.0, [20.0], modes=("nhc",), box_state="old")

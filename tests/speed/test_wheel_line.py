@@ -36,12 +36,12 @@ def _drive(line_amp: float, seconds: float = 140.0, seed: int = 3):
     return t, v, imu
 
 
-def _run(wl: WheelLine, t, v, imu, *, track_offset=3.0, drift_mps2=0.01, fused_error=0.5):
-    """Feed the samples; the track is the speed + an offset (+ a drift in the outage)."""
+def _run(wl: WheelLine, t, v, imu, *, track_offset=3.0, drift_mps2=0.01, fused_error=0.5, aided_s=AIDED_S):
+    """Feed the samples; the track is the speed + an offset (+ a drift in the outage, from ``aided_s``)."""
     out = []
     for i in range(t.size):
-        aided = t[i] < AIDED_S
-        drift = 0.0 if aided else drift_mps2 * (t[i] - AIDED_S)
+        aided = t[i] < aided_s
+        drift = 0.0 if aided else drift_mps2 * (t[i] - aided_s)
         track = SpeedTrack(1, v[i] + track_offset + drift, v[i] + (0.0 if aided else fused_error), aided)
         m = wl.push(t[i], imu[i, :3], imu[i, 3:], track)
         if m is not None:
@@ -75,9 +75,7 @@ def test_no_line_no_k_and_no_measurement():
 def test_a_line_on_one_channel_is_found_by_weighting_the_channels():
     """The line on gz only (the other five channels noise): averaged, the six channels bury it;
     weighted by the evidence learned with GNSS, the weights go to gz and the line measures."""
-    t, v, imu = _drive(line_amp=0.0)
-    phase = 2 * np.pi * np.cumsum(K_TRUE * v) / RATE
-    imu[:, 2] += 0.06 * (np.sin(phase) + 0.7 * np.sin(2 * phase))
+    t, v, imu = _gz_only_drive()
     averaged = WheelLine(WheelLineConfig(enabled=True, weight_channels=False), RATE)
     assert not _run(averaged, t, v, imu) and averaged.counters.refused_contrast > 0
     wl = WheelLine(WheelLineConfig(enabled=True), RATE)
@@ -87,6 +85,36 @@ def test_a_line_on_one_channel_is_found_by_weighting_the_channels():
     assert len(out) >= 0.8 * (t[-1] - AIDED_S - 1.0) / wl.cfg.update_every_s
     err = np.array([m.speed_mps - vv for _, vv, m in out])
     assert np.median(np.abs(err)) < 0.05, err
+
+
+def _gz_only_drive():
+    t, v, imu = _drive(line_amp=0.0)
+    phase = 2 * np.pi * np.cumsum(K_TRUE * v) / RATE
+    imu[:, 2] += 0.06 * (np.sin(phase) + 0.7 * np.sin(2 * phase))
+    return t, v, imu
+
+
+def test_a_box_that_starts_without_gnss_measures_with_the_saved_k_and_weights():
+    """The gz-only line again, and a start in a garage (no GNSS from the first sample): with k and
+    the channel weights saved by an earlier drive the line measures from its first full segment;
+    with k alone (the six channels averaged) it does not."""
+    t, v, imu = _gz_only_drive()
+    earlier = WheelLine(WheelLineConfig(enabled=True), RATE)
+    _run(earlier, t, v, imu)
+    assert earlier.weights_learned and earlier.channel_weights[2] > 0.9
+    k, w = earlier.k_hz_per_mps, earlier.channel_weights
+    cfg = WheelLineConfig(enabled=True)
+    k_only = WheelLine(cfg, RATE, k)
+    assert not k_only.weights_learned and not _run(k_only, t, v, imu, aided_s=0.0)
+    assert k_only.counters.refused_contrast > 0
+    restored = WheelLine(cfg, RATE, k, w)
+    assert restored.weights_learned and np.allclose(restored.channel_weights, w)
+    out = _run(restored, t, v, imu, aided_s=0.0)
+    assert len(out) >= 0.8 * (t[-1] - cfg.segment_s - 5.0) / cfg.update_every_s, len(out)
+    err = np.array([m.speed_mps - vv for _, vv, m in out])
+    assert np.median(np.abs(err)) < 0.05, err
+    with pytest.raises(ValueError, match="channel_weights"):
+        WheelLine(cfg, RATE, k, [0.5, 0.5, 0.0])
 
 
 def test_a_measurement_is_made_only_when_the_segment_before_agrees():
@@ -206,6 +234,31 @@ def test_k_is_kept_in_the_persisted_state():
     core = ProcessingCore(Config(), None, saved=PersistedNavState.from_dict(d))
     assert core.wheel_line.k_hz_per_mps == K_TRUE
     assert core.persisted()["wheel_line_k_hz_per_mps"] == K_TRUE
+    assert core.persisted()["wheel_line_channel_weights"] == []  # k restored, the weights not learned yet
+
+
+def test_the_channel_weights_are_kept_in_the_persisted_state():
+    """The weights go with k into the state file and come back at the next start; a file without them
+    loads with none (equal weights until learned again); bad ones are refused naming the field."""
+    from odonetd.config import Config
+    from odonetd.core import ProcessingCore
+    from odonetd.nav.navigator import PersistedNavState
+
+    w = (0.3, 0.0, 0.4, 0.1, 0.2, 0.0)
+    state = dataclasses.replace(Navigator().persisted(), wheel_line_k_hz_per_mps=K_TRUE, wheel_line_channel_weights=w)
+    d = state.to_dict()
+    assert PersistedNavState.from_dict(d) == state
+    old = {k: v for k, v in d.items() if k != "wheel_line_channel_weights"}
+    assert PersistedNavState.from_dict(old).wheel_line_channel_weights == ()
+    for bad in ([0.5, 0.5], [0.5, -0.1, 0.2, 0.2, 0.1, 0.1], [0.0] * 6, [0.1, float("nan"), 0.2, 0.2, 0.3, 0.2]):
+        with pytest.raises(ValueError, match="wheel_line_channel_weights"):
+            PersistedNavState.from_dict({**d, "wheel_line_channel_weights": bad})
+    core = ProcessingCore(Config(), None, saved=state)
+    assert core.wheel_line.weights_learned and np.allclose(core.wheel_line.channel_weights, w)
+    assert core.persisted()["wheel_line_channel_weights"] == pytest.approx(list(w))
+    # weights without k are not used (they belong to the k they were learned at)
+    core = ProcessingCore(Config(), None, saved=dataclasses.replace(state, wheel_line_k_hz_per_mps=0.0))
+    assert not core.wheel_line.weights_learned
 
 
 @pytest.mark.skipif(not (DRIVES / "wid_trial02").is_dir(), reason=f"no real drives at {DRIVES}")
