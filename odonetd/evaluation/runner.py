@@ -34,9 +34,10 @@ The calibrated installation (:func:`calibrated_installation`, what the evaluatio
 use by default): the same, with the mounting the core's own navigator holds at the end of a first
 replay of the drive in the ``nhc`` mode with the fixes the scored run gets (the mounting a box has
 in its state file after one drive with GNSS, :mod:`odonetd.persist`), with its std and the status
-the navigator gives it (the online refinement starts from them, ``nav.mounting.sd_deg``). The offline estimator finds the heading mounting only from braking, accelerating and
-turning: on the WID drives its yaw sigma is 1.5-4.3 deg and its yaws spread over 94.8-103.3 deg,
-where the navigator's (GNSS velocity against NHC) end at 95.9-98.8 deg.
+the navigator gives it (the online refinement starts from them, ``nav.mounting.sd_deg``). The
+offline estimator finds the heading mounting only from braking, accelerating and turning: on the
+WID drives its yaw sigma is 1.5-4.3 deg and its yaws spread over 94.8-103.3 deg, where the
+navigator's (GNSS velocity against NHC) end at 95.9-98.8 deg.
 """
 
 from __future__ import annotations
@@ -45,13 +46,16 @@ import copy
 import math
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from odonetd.data.drive import Drive
+
+if TYPE_CHECKING:
+    from odonetd.nav.navigator import PersistedNavState
 
 Array = np.ndarray
 
@@ -105,7 +109,7 @@ class RunTrace:
     # the navigator's mounting at the last initialised solution: (roll, pitch, yaw) rad, (pitch, yaw) stds rad, status
     mounting_end: tuple[Array, Array, str] | None = None
     # what the core would save at the end (odonetd.persist: biases, mounting, odometer calibration, wheel line)
-    persisted_end: Any = None
+    persisted_end: PersistedNavState | None = None
 
 
 ProgressFn = Callable[[str], None]
@@ -225,16 +229,13 @@ def calibrated_installation(
     inst = base
     if trace.mounting_end is not None:
         euler, sd, status = trace.mounting_end
-        inst = Installation(
+        inst = replace(
+            base,
             C_bv=euler_to_dcm(np.asarray(euler, dtype=float)),
             mounting_status=status,
-            lever_gnss_v=base.lever_gnss_v,
-            lever_wheel_v=base.lever_wheel_v,
+            mounting_sd_deg=(float(np.degrees(sd[0])), float(np.degrees(sd[1]))),
             source={**base.source, "mounting_source": "calibration drive: the navigator's mounting at the end of an nhc "
                     "replay of the drive with the run's fixes"},
-            arw_deg_per_sqrt_h=base.arw_deg_per_sqrt_h,
-            vrw_mps_per_sqrt_h=base.vrw_mps_per_sqrt_h,
-            mounting_sd_deg=(float(np.degrees(sd[0])), float(np.degrees(sd[1]))),
         )  # fmt: skip
     if cache:
         _CALIBRATED_CACHE[key] = inst
@@ -370,7 +371,7 @@ def run_drive(
     model_path: Path | None = None,
     overrides: dict | None = None,
     installation: Installation | None = None,
-    saved: Any = None,
+    saved: PersistedNavState | None = None,
 ) -> RunTrace:
     """Replay ``drive`` through the processing core in ``mode`` (see module docstring) with
     ``installation`` (default :func:`installation_for`), the core starting from the state file
