@@ -374,6 +374,13 @@ nav:
     velocity_sd_mps: 0.3
     # take the initial gyro bias from the stationary levelling window
     estimate_gyro_bias: true
+    # with estimate_gyro_bias, a stationary start measures the gyro bias even where the saved
+    # state has one, and the measurement replaces it (the saved one is the filter's estimate at
+    # the end of the last drive, and a MEMS gyro's bias moves from one power-up to the next);
+    # issue 6, 60 s outages, each run started from the state a first run with the same fixes saved
+    # (tools/evaluate.py --box-state learned), RMS of the max error: pseudo-odometer off 12.2 m,
+    # on 7.6 m; NHC only off 29.3 m, on 37.0 m; off: the saved bias is kept
+    measure_over_restored: true
     # initial gyro bias (body frame) when none is restored or estimated [deg/s]
     gyro_bias_deg_per_s: [0.0, 0.0, 0.0]
     # initial accel bias (body frame) when none is restored [m/s^2]

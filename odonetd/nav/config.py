@@ -301,6 +301,14 @@ class InitConfig:
     position_sd_m: float = param(0.0, lo=0.0, hi=1e4, unit="m", doc="initial position std (0: the fix's own std)")
     velocity_sd_mps: float = param(0.3, lo=1e-3, hi=100.0, unit="m/s", doc="initial velocity std")
     estimate_gyro_bias: bool = param(True, doc="take the initial gyro bias from the stationary levelling window")
+    measure_over_restored: bool = param(
+        True,
+        doc="with estimate_gyro_bias, a stationary start measures the gyro bias even where the saved state has one, and "
+        "the measurement replaces it (the saved one is the filter's estimate at the end of the last drive, and a MEMS "
+        "gyro's bias moves from one power-up to the next); issue 6, 60 s outages, each run started from the state a "
+        "first run with the same fixes saved (tools/evaluate.py --box-state learned), RMS of the max error: "
+        "pseudo-odometer off 12.2 m, on 7.6 m; NHC only off 29.3 m, on 37.0 m; off: the saved bias is kept",
+    )
     gyro_bias_deg_per_s: tuple[float, float, float] = param(
         (0.0, 0.0, 0.0), unit="deg/s", doc="initial gyro bias (body frame) when none is restored or estimated"
     )

@@ -1165,7 +1165,7 @@ class Navigator:
         C_bn = euler_to_dcm(np.array((roll, pitch, 0.0)))
         b_g = self._b_g0.copy()
         sd_bg = self._sd_bg0
-        if c.estimate_gyro_bias and not self._bias_restored:
+        if c.estimate_gyro_bias and (c.measure_over_restored or not self._bias_restored):
             b_g = W.mean(axis=0) - C_bn.T @ omega_ie_n(float(llh[0]))
             n = len(buf)
             arw = self.cfg.imu.arw_deg_per_sqrt_h * DEG / 60.0

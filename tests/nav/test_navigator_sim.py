@@ -368,6 +368,40 @@ def test_config_builds_from_a_mapping_and_refuses_unknown_keys():
         Navigator(build(NavConfig, {"gnss": {"fix_types": ["rtk_fixd"]}}))
 
 
+@pytest.mark.parametrize("measure", [True, False])
+def test_a_stationary_start_measures_the_gyro_bias_over_a_saved_one(measure):
+    """A box restarted from a state file whose gyro bias is wrong (the last drive's estimate, and a
+    MEMS gyro's bias moves between power-ups), parked: with ``init.measure_over_restored`` the
+    levelling window's mean rate replaces it; without, the saved bias is where the filter starts."""
+    import dataclasses
+
+    from odonetd.nav.config import InitConfig
+
+    res = simulate(stationary(6.0), ERRORS, GnssConfig(), mounting=MOUNT, rate_hz=50.0, seed=4, convention="instant")
+    cfg = dataclasses.replace(config_for(res), init=InitConfig(measure_over_restored=measure))
+    wrong = np.radians([0.3, -0.2, 0.25])  # deg/s: far beyond this IMU's planted bias
+    saved = dataclasses.replace(Navigator(cfg).persisted(), gyro_bias_rad_s=tuple(wrong), gyro_bias_sd_rad_s=1e-4)
+    nav = Navigator(cfg, initial=saved)
+    t, W, A = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b
+    nav.set_stationary(t[0], True)
+    gi, k0 = 0, None
+    for k in range(t.size):
+        while gi < len(res.gnss) and res.gnss[gi].t_s <= t[k]:
+            nav.add_gnss(res.gnss[gi])
+            gi += 1
+        nav.add_imu(t[k], W[k], A[k])
+        if nav.state is not None:
+            k0 = k
+            break
+    assert k0 is not None and nav.mode is FusionMode.ALIGNING
+    planted = res.imu.gyro_bias_b[k0]
+    err_planted, err_saved = np.abs(nav.state.b_g - planted).max(), np.abs(nav.state.b_g - wrong).max()
+    if measure:  # the mean rate of a 1 s window (ARW and the earth rate's projection): within 0.05 deg/s
+        assert err_planted < math.radians(0.05) < err_saved, (np.degrees(planted), np.degrees(nav.state.b_g))
+    else:
+        assert err_saved < 1e-9
+
+
 def test_a_configured_mounting_std_replaces_the_status_default():
     from odonetd.params import ConfigError, build
 
