@@ -230,6 +230,8 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from odonetd.evaluation.experiments import BOX_STATES, INSTALLATIONS
+
     ap = argparse.ArgumentParser(prog="evaluate.py", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -241,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--model-prefix", default="lodo-", help="folder name prefix for --model-per-drive (default lodo-)")
         p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
         p.add_argument("--plots", metavar="DIR", help="also write PNG figures into DIR")
-        p.add_argument("--installation", choices=("calibrated", "offline"), default="calibrated",
+        p.add_argument("--installation", choices=INSTALLATIONS, default="calibrated",
                        help="mounting of each run: 'calibrated' (default), the navigator's at the end of a first nhc replay "
                        "of the drive with the run's fixes (a box after one drive); 'offline', the offline estimator's")
         p.add_argument("--verbose", action="store_true", help="also show the core's log lines (state changes)")
@@ -258,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--offsets-s", type=_offsets, default=[60.0, 120.0, 180.0],
                    help="first outage start after the first fix, one sequence per offset (default 60,120,180)")  # fmt: skip
     p.add_argument("--modes", type=_modes, default=None, help="aiding modes to run (default nhc,pseudo_odo,ref_odo)")
-    p.add_argument("--box-state", choices=("fresh", "learned"), default="fresh",
+    p.add_argument("--box-state", choices=BOX_STATES, default="fresh",
                    help="'fresh' (default): every run starts with nothing saved (a new box); 'learned': from what the core "
                    "saved after a first run of the same mode with the same fixes (a box that has driven the car before)")
     p.add_argument("--diagnose", action="store_true", help="also the pseudo_odo per-outage speed errors and odometer "

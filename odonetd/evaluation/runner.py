@@ -106,8 +106,6 @@ class RunTrace:
     odo_offset_mps: Array = field(default_factory=lambda: np.zeros(0))
     stationary: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))  # the ZUPT switch in use
     model_path: str | None = None  # the model this run used (pseudo_odo), as given
-    # the navigator's mounting at the last initialised solution: (roll, pitch, yaw) rad, (pitch, yaw) stds rad, status
-    mounting_end: tuple[Array, Array, str] | None = None
     # what the core would save at the end (odonetd.persist: biases, mounting, odometer calibration, wheel line)
     persisted_end: PersistedNavState | None = None
 
@@ -227,13 +225,13 @@ def calibrated_installation(
     base = installation_for(drive) if base is None else base
     trace = run_drive(drive, "nhc", keep_fix=keep_fix, overrides=overrides, installation=base)
     inst = base
-    if trace.mounting_end is not None:
-        euler, sd, status = trace.mounting_end
+    end = trace.persisted_end
+    if end is not None and np.isfinite(trace.llh).any():  # the filter ran: its mounting, as the box would save it
         inst = replace(
             base,
-            C_bv=euler_to_dcm(np.asarray(euler, dtype=float)),
-            mounting_status=status,
-            mounting_sd_deg=(float(np.degrees(sd[0])), float(np.degrees(sd[1]))),
+            C_bv=euler_to_dcm(np.asarray(end.mounting_euler_rad, dtype=float)),
+            mounting_status=end.mounting_status,
+            mounting_sd_deg=tuple(float(v) for v in np.degrees(end.mounting_sd_rad)),
             source={**base.source, "mounting_source": "calibration drive: the navigator's mounting at the end of an nhc "
                     "replay of the drive with the run's fixes"},
         )  # fmt: skip
@@ -418,7 +416,6 @@ def run_drive(
     nan3 = np.full(3, np.nan)
     nan33 = np.full((3, 3), np.nan)
     core: ProcessingCore | None = None
-    last_sol: list = [None]
 
     def on_sample(s: CoreSample) -> None:
         nonlocal wheel_next
@@ -427,7 +424,6 @@ def run_drive(
         sol = s.solution
         ts.append(s.t_s)
         if sol is not None and sol.initialised:
-            last_sol[0] = sol
             llh.append(sol.llh)
             C_bn.append(sol.C_bn)
             odo.append((sol.speed_mps, sol.odo_scale, sol.odo_offset_mps, float(sol.stationary)))
@@ -494,8 +490,5 @@ def run_drive(
         odo_offset_mps=odoarr[:, 2],
         stationary=odoarr[:, 3] > 0.5,
         model_path=str(model_path) if use_model else None,
-        mounting_end=None if last_sol[0] is None else (
-            np.array(last_sol[0].mounting_euler_rad, dtype=float), np.array(last_sol[0].mounting_sd_rad, dtype=float),
-            str(last_sol[0].mounting_status)),
         persisted_end=core.persisted_state(),
-    )  # fmt: skip
+    )
