@@ -98,7 +98,8 @@ def speed_block(s: SpeedSeries | Sequence[SpeedSeries], zero_threshold_mps: floa
     ``raw``: network output against the reference at its output time; ``filtered``: the post-filtered
     speed against the reference at the instant it refers to (its output time less the filter delay);
     ``zero_velocity``: the network's standstill flag against reference speed < 0.1 m/s (same instants
-    as ``filtered``); ``bins`` of the filtered speed by reference speed (``bins_raw``: of the raw);
+    as ``filtered``); ``bins`` of the filtered speed by reference speed, each with the issue's
+    ``lo, hi, n, rmse, mae`` and the signed mean error ``bias`` (``bins_raw``: of the raw);
     ``bus``: the CAN speed against the reference at the frame times.
     """
     parts = [s] if isinstance(s, SpeedSeries) else list(s)

@@ -45,10 +45,11 @@ def speed_table(doc: Mapping[str, Any]) -> str:
     )
     lines.append("")
     lines.append("Filtered speed by reference speed, all drives pooled (paper Tables I-III bins)")
-    lines.append(f"{'bin m/s':<10}{'n':>8}  {'rmse':>6} {'mae':>6}   {'raw rmse':>8} {'mae':>6}")
+    lines.append(f"{'bin m/s':<10}{'n':>8}  {'rmse':>6} {'mae':>6} {'bias':>6}   {'raw rmse':>8} {'mae':>6} {'bias':>6}")
     for b, r in zip(doc["overall"]["bins"], doc["overall"].get("bins_raw", doc["overall"]["bins"])):
         lines.append(
-            f"{b['lo']:>4.0f}-{b['hi']:<5.0f}{b['n']:>8}  {_f(b['rmse']):>6} {_f(b['mae']):>6}   {_f(r['rmse']):>8} {_f(r['mae']):>6}"
+            f"{b['lo']:>4.0f}-{b['hi']:<5.0f}{b['n']:>8}  {_f(b['rmse']):>6} {_f(b['mae']):>6} {_f(b['bias']):>6}"
+            f"   {_f(r['rmse']):>8} {_f(r['mae']):>6} {_f(r['bias']):>6}"
         )
     z = doc["overall"]["zero_velocity"]
     lines.append("")

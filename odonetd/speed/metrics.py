@@ -36,7 +36,10 @@ def error_stats(est: np.ndarray, truth: np.ndarray) -> dict[str, float]:
 
 
 def speed_bins(est: np.ndarray, truth: np.ndarray, bins=PAPER_BINS) -> list[dict[str, float]]:
-    """Error per reference-speed bin ``[lo, hi)`` (the last bin includes ``hi``)."""
+    """Error per reference-speed bin ``[lo, hi)`` (the last bin includes ``hi``): RMSE, MAE and the
+    mean signed error ``bias`` (estimate - truth), which shows a network reading high at low speeds
+    and low at high ones (the conditional mean of an MSE fit shrinks towards the usual speed) where
+    the RMSE alone does not."""
     e, t = _pair(est, truth)
     out = []
     for i, (lo, hi) in enumerate(bins):
@@ -49,6 +52,7 @@ def speed_bins(est: np.ndarray, truth: np.ndarray, bins=PAPER_BINS) -> list[dict
                 "n": n,
                 "rmse": float(np.sqrt(np.mean((e[sel] - t[sel]) ** 2))) if n else float("nan"),
                 "mae": float(np.mean(np.abs(e[sel] - t[sel]))) if n else float("nan"),
+                "bias": float(np.mean(e[sel] - t[sel])) if n else float("nan"),
             }
         )
     return out

@@ -118,7 +118,7 @@ def test_speed_json_keys_and_known_errors(sim_drive, speed_run):
     for k in ("raw", "filtered", "bus"):
         assert set(d[k]) == {"rmse", "mae"}
     assert [(b["lo"], b["hi"]) for b in d["bins"]] == [(0, 5), (5, 10), (10, 15), (15, 20), (20, 25)]
-    assert all(set(b) == {"lo", "hi", "n", "rmse", "mae"} for b in d["bins"])
+    assert all(set(b) == {"lo", "hi", "n", "rmse", "mae", "bias"} for b in d["bins"])  # the keys + bias
     assert set(d["zero_velocity"]) == {"tp", "fp", "tn", "fn", "precision", "recall"}
     # the constant network: its raw error is the reference's distance from 5 m/s, exactly
     drive = load_drive(sim_drive)

@@ -22,7 +22,12 @@ def test_bins_by_truth_and_last_bin_closed():
     b = metrics.speed_bins(est, tru)
     assert [x["n"] for x in b] == [2, 1, 1, 0, 1]
     assert b[0]["rmse"] == 1.0 and b[1]["mae"] == 2.0 and b[4]["rmse"] == 4.0
-    assert math.isnan(b[3]["rmse"])
+    assert math.isnan(b[3]["rmse"]) and math.isnan(b[3]["bias"])
+    # the signed mean error: high in one bin, low in another, zero mean in a third
+    est2 = tru + np.array([0.5, 1.5, -2.0, 3.0, -4.0, 5.0])
+    b2 = metrics.speed_bins(est2, tru, bins=((0.0, 5.0), (5.0, 10.0), (10.0, 26.0)))
+    assert [x["bias"] for x in b2] == [1.0, -2.0, 4.0 / 3.0]
+    assert b2[0]["mae"] == 1.0
 
 
 def test_zero_velocity_confusion():
@@ -38,5 +43,5 @@ def test_report_keys_are_the_issue6_keys():
     r = metrics.speed_report(t + 0.1, t, t < 0.1, t)
     assert set(r) >= {"samples", "raw", "filtered", "bins", "zero_velocity"}
     assert set(r["raw"]) == {"rmse", "mae"}
-    assert set(r["bins"][0]) == {"lo", "hi", "n", "rmse", "mae"}
+    assert set(r["bins"][0]) == {"lo", "hi", "n", "rmse", "mae", "bias"}
     assert set(r["zero_velocity"]) == {"tp", "fp", "tn", "fn", "precision", "recall"}

@@ -2,7 +2,9 @@
 
 The fast test trains a small configuration twice on one real drive and requires identical
 weights and metrics. Re-training the committed model (about 2-5 min on 2 shared cores) and
-comparing with its card within ``validation.repro_tolerance_mps`` runs when ODONET_SLOW=1.
+comparing with its card within ``validation.repro_tolerance_mps`` runs when ODONET_SLOW=1; it holds
+on the machine that trained the model: torch's CPU kernels may take other paths on another processor,
+and on another machine the same seed gave another model (models/README.md has the figures).
 """
 
 from __future__ import annotations
