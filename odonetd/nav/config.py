@@ -307,7 +307,8 @@ class InitConfig:
         "the measurement replaces it (the saved one is the filter's estimate at the end of the last drive, and a MEMS "
         "gyro's bias moves from one power-up to the next); issue 6, 60 s outages, each run started from the state a "
         "first run with the same fixes saved (tools/evaluate.py --box-state learned), RMS of the max error: "
-        "pseudo-odometer off 12.2 m, on 7.6 m; NHC only off 29.3 m, on 37.0 m; off: the saved bias is kept",
+        "off 12.2 m pseudo-odometer, 29.3 m NHC only; on, the measurement with its own std 9.4 m, 28.9 m (with the saved "
+        "one's std, the code before 2026-12-17 22:00: 7.6 m, 37.0 m); off: the saved bias and its std are kept",
     )
     gyro_bias_deg_per_s: tuple[float, float, float] = param(
         (0.0, 0.0, 0.0), unit="deg/s", doc="initial gyro bias (body frame) when none is restored or estimated"

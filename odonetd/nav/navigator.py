@@ -1170,7 +1170,9 @@ class Navigator:
             n = len(buf)
             arw = self.cfg.imu.arw_deg_per_sqrt_h * DEG / 60.0
             sd_bg = max(arw / math.sqrt(span), float(np.linalg.norm(W.std(axis=0))) / math.sqrt(n), 1e-5) * 3.0
-            sd_bg = min(sd_bg, self._sd_bg0)
+            # the measurement's own std, bounded by the prior of a bias nobody measured (config), not by a
+            # restored estimate's: the measurement replaces that estimate, and with it its confidence
+            sd_bg = min(sd_bg, self.cfg.imu.gyro_bias_init_sd_deg_per_s * DEG)
         pos_sd = self._fix_sd_or_default()
         # antenna to IMU: the vertical part of the lever arm is known from the tilt alone
         l_n = C_bn @ (self._C_bv.T @ self._lever_gnss)

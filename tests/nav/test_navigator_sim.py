@@ -396,10 +396,14 @@ def test_a_stationary_start_measures_the_gyro_bias_over_a_saved_one(measure):
     assert k0 is not None and nav.mode is FusionMode.ALIGNING
     planted = res.imu.gyro_bias_b[k0]
     err_planted, err_saved = np.abs(nav.state.b_g - planted).max(), np.abs(nav.state.b_g - wrong).max()
+    sd_bg = np.sqrt(np.diag(nav.covariance)[9:12])
     if measure:  # the mean rate of a 1 s window (ARW and the earth rate's projection): within 0.05 deg/s
         assert err_planted < math.radians(0.05) < err_saved, (np.degrees(planted), np.degrees(nav.state.b_g))
+        # with the measurement's own std, not the saved estimate's (2 x 1e-4 rad/s, floored by the GM sigma)
+        assert np.all(sd_bg > 3e-4) and np.all(sd_bg <= math.radians(NavConfig().imu.gyro_bias_init_sd_deg_per_s))
     else:
         assert err_saved < 1e-9
+        assert np.all(sd_bg < 3e-4)  # the saved estimate and its (restored) confidence
 
 
 def test_a_configured_mounting_std_replaces_the_status_default():
