@@ -49,3 +49,27 @@ def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_
     res = train(pipeline.segments(cds, names), None, cfg, log=lambda *a: None)
     assert abs(res.best_val_rmse - card["validation"]["rmse_mps"]) <= tol
     assert np.isfinite(res.best_val_rmse)
+
+
+def test_training_uses_the_architectures_window(car2_clean):
+    """A 2 s window (tools/odonet_window_study.py): the windows the trainer gathers are the net's
+    length, end at their label's sample, and the validation guard grows with them."""
+    from odonet.train import _Pool, block_split
+
+    L = 100
+    seg = [Segment(car2_clean, car2_clean.window_ends(length=L, stride=7))]
+    assert seg[0].ends.min() >= L - 1
+    pool = _Pool(seg, L)
+    x, y = pool.batch(np.arange(3))
+    e = seg[0].ends[:3]
+    assert x.shape == (3, L, 6)
+    assert torch.equal(x[:, -1, :], torch.from_numpy(car2_clean.x[e].astype(np.float32)))  # ends at the label
+    assert torch.equal(x[:, 0, :], torch.from_numpy(car2_clean.x[e - L + 1].astype(np.float32)))
+    tr50, _ = block_split(car2_clean, seg[0].ends, 10.0, 5, window=50)
+    tr100, _ = block_split(car2_clean, seg[0].ends, 10.0, 5, window=L)
+    assert tr100.size < tr50.size  # a 2 s window drops more training windows around each validation block
+    cfg = dataclasses.replace(TrainConfig(), epochs=1, arch=ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8), window=L))
+    res = train(seg, None, cfg, log=lambda *a: None)
+    with torch.no_grad():
+        out = res.model(torch.zeros(2, L, 6))
+    assert out.shape == (2, 1) and torch.isfinite(out).all()

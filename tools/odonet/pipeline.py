@@ -12,7 +12,7 @@ import numpy as np
 from odonetd.data.drive import find_drives, load_drive
 from odonetd.speed import metrics
 from odonetd.speed.config import SpeedConfig
-from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
+from odonetd.speed.dataset import WINDOW, CleanedDrive, clean_drive, windows_at
 from odonetd.speed.postfilter import ZeroVelocityDetector, filter_series, make_postfilter
 
 from . import export
@@ -38,8 +38,11 @@ def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_
     return out
 
 
-def segments(cds: dict[str, CleanedDrive], names, t_range: dict[str, tuple[float, float]] | None = None) -> list[Segment]:
-    return [Segment(cds[n], cds[n].window_ends(t_range=(t_range or {}).get(n))) for n in names]
+def segments(
+    cds: dict[str, CleanedDrive], names, t_range: dict[str, tuple[float, float]] | None = None, length: int = WINDOW
+) -> list[Segment]:
+    """The windows of ``length`` samples (the network's window) of each named drive, within its ``t_range``."""
+    return [Segment(cds[n], cds[n].window_ends(length=length, t_range=(t_range or {}).get(n))) for n in names]
 
 
 @dataclasses.dataclass

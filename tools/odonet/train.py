@@ -92,13 +92,15 @@ class TrainResult:
     n_val: int
 
 
-def block_split(drive: CleanedDrive, ends: np.ndarray, block_s: float, every: int, offset: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def block_split(
+    drive: CleanedDrive, ends: np.ndarray, block_s: float, every: int, offset: int = 0, window: int = WINDOW
+) -> tuple[np.ndarray, np.ndarray]:
     """Split window ends into (train, val) by time blocks; one window's span is dropped around each val block."""
     t = drive.t_s[ends]
     blk = np.floor((t - drive.t_s[0]) / block_s).astype(int)
     is_val = (blk % every) == (offset % every)
     # guard: drop training windows overlapping a validation window
-    guard = WINDOW / 50.0
+    guard = window / 50.0
     vt = t[is_val]
     if vt.size:
         # distance from each training window end to the nearest validation window end
@@ -155,7 +157,7 @@ def augment(x: torch.Tensor, aug: AugSpec, gen: torch.Generator) -> torch.Tensor
 class _Pool:
     """All segments' samples in one tensor, windows gathered by index on demand."""
 
-    def __init__(self, segments: list[Segment]) -> None:
+    def __init__(self, segments: list[Segment], window: int = WINDOW) -> None:
         xs, starts, labels = [], [], []
         off = 0
         for s in segments:
@@ -166,7 +168,7 @@ class _Pool:
         self.x = torch.from_numpy(np.concatenate(xs).astype(np.float32)) if xs else torch.zeros(0, 6)
         self.ends = np.concatenate(starts) if starts else np.zeros(0, dtype=int)
         self.y = torch.from_numpy((np.concatenate(labels) / SPEED_SCALE).astype(np.float32)) if labels else torch.zeros(0)
-        self._offs = torch.arange(-WINDOW + 1, 1)
+        self._offs = torch.arange(-window + 1, 1)
 
     def __len__(self) -> int:
         return len(self.ends)
@@ -203,11 +205,12 @@ def train(
     if val_segments is None:
         tr, va = [], []
         for s in train_segments:
-            a, b = block_split(s.drive, s.ends, cfg.val_block_s, cfg.val_every, offset=int(rng.integers(cfg.val_every)))
+            a, b = block_split(s.drive, s.ends, cfg.val_block_s, cfg.val_every, offset=int(rng.integers(cfg.val_every)),
+                               window=cfg.arch.window)
             tr.append(Segment(s.drive, a))
             va.append(Segment(s.drive, b))
         train_segments, val_segments = tr, va
-    pool, vpool = _Pool(train_segments), _Pool(val_segments)
+    pool, vpool = _Pool(train_segments, cfg.arch.window), _Pool(val_segments, cfg.arch.window)  # the net's window
     model = OdoNet(cfg.arch)
     with torch.no_grad():
         model.head[-2].bias.fill_(0.1)  # start the ReLU output alive (3 m/s)
