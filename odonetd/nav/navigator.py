@@ -239,7 +239,8 @@ class Navigator:
         self._b_g0 = np.radians(np.array(cfg.init.gyro_bias_deg_per_s, dtype=float))
         self._b_a0 = np.array(cfg.init.accel_bias_mps2, dtype=float)
         imu = cfg.imu
-        self._sd_bg0 = imu.gyro_bias_init_sd_deg_per_s * DEG
+        self._sd_bg_prior = imu.gyro_bias_init_sd_deg_per_s * DEG  # a bias nobody measured (config)
+        self._sd_bg0 = self._sd_bg_prior
         self._sd_ba0 = imu.accel_bias_init_sd_mps2
         self._bias_restored = False
         self._mount_sd0 = tuple(float(v) * DEG for v in m.sd_deg) if min(m.sd_deg) > 0.0 else None
@@ -1170,9 +1171,9 @@ class Navigator:
             n = len(buf)
             arw = self.cfg.imu.arw_deg_per_sqrt_h * DEG / 60.0
             sd_bg = max(arw / math.sqrt(span), float(np.linalg.norm(W.std(axis=0))) / math.sqrt(n), 1e-5) * 3.0
-            # the measurement's own std, bounded by the prior of a bias nobody measured (config), not by a
-            # restored estimate's: the measurement replaces that estimate, and with it its confidence
-            sd_bg = min(sd_bg, self.cfg.imu.gyro_bias_init_sd_deg_per_s * DEG)
+            # the measurement's own std, bounded by the prior of a bias nobody measured, not by a restored
+            # estimate's: the measurement replaces that estimate, and with it its confidence
+            sd_bg = min(sd_bg, self._sd_bg_prior)
         pos_sd = self._fix_sd_or_default()
         # antenna to IMU: the vertical part of the lever arm is known from the tilt alone
         l_n = C_bn @ (self._C_bv.T @ self._lever_gnss)

@@ -73,3 +73,5 @@ def test_training_uses_the_architectures_window(car2_clean):
     with torch.no_grad():
         out = res.model(torch.zeros(2, L, 6))
     assert out.shape == (2, 1) and torch.isfinite(out).all()
+    with pytest.raises(ValueError, match="gnssimu_drive0708a.*before the 100-sample window"):
+        _Pool([Segment(car2_clean, car2_clean.window_ends(length=50, stride=7))], L)  # segments of 1 s windows

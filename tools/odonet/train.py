@@ -161,6 +161,11 @@ class _Pool:
         xs, starts, labels = [], [], []
         off = 0
         for s in segments:
+            if s.ends.size and int(s.ends.min()) < window - 1:  # torch would wrap a negative index round
+                raise ValueError(
+                    f"{s.drive.name}: a window ends at sample {int(s.ends.min())}, before the {window}-sample window "
+                    f"of the network is full (build the segments with length={window})"
+                )
             xs.append(s.drive.x)
             starts.append(s.ends + off)
             labels.append(s.drive.speed_label[s.ends])
