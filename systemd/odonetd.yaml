@@ -441,7 +441,7 @@ speed:
     card_path: models/odonet.json
     # IMU rate the model was trained at [Hz; range 1.0 .. 1000.0]
     sample_rate_hz: 50.0
-    # window length [samples; range 2 .. 1000]
+    # window length (the card's `window`) [samples; range 2 .. 1000]
     window: 50
     # channel order of one input row
     channels: [gx, gy, gz, ax, ay, az]

@@ -15,7 +15,7 @@ Figures:
   of an ``odonetd run`` process fed in real time on two ptys (IMU 50 Hz + UBX) for
   ``--realtime-s`` seconds, frames to a candump log; read from /proc;
 - ``first_frame_s``: from starting that process to its first valid speed frame (Python start-up,
-  model load, opening the inputs, one second of samples for the window; the inputs start
+  model load, opening the inputs, the window's one second of samples; the inputs start
   streaming when the process opens them); ``first_frame_after_data_s`` from the first input byte.
 
 The model is the shipped ``models/odonet.onnx`` unless ``--onnx``/``--card`` name another.

@@ -137,15 +137,16 @@ def _per_drive(args: argparse.Namespace, drives: list[Drive], load: bool = True)
     None) without it. Every model that will be used is loaded now (refused before minutes of work)."""
     from odonetd.evaluation.runner import load_model_for, per_drive_models
 
+    overrides = _overrides(args) if load else None  # the model contract of --config (speed.model)
     if not args.model_per_drive:
         if load:
-            load_model_for(_model_path(args))
+            load_model_for(_model_path(args), overrides)
         return None, None
     chosen = per_drive_models([d.name for d in drives], Path(args.model_per_drive), _model_path(args), args.model_prefix)
     block = {}
     for name, (path, source) in chosen.items():
         if load:
-            load_model_for(path)
+            load_model_for(path, overrides)
         block[name] = {"path": str(path), "source": source}
         _progress(f"{name}: model {path} ({'per-drive' if source == 'per-drive' else 'default: no ' + args.model_prefix + name + ' in ' + args.model_per_drive})")
     return {n: p for n, (p, _) in chosen.items()}, {"per_drive_dir": args.model_per_drive, "prefix": args.model_prefix,

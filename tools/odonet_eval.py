@@ -40,6 +40,7 @@ from odonet.train import Segment, TrainConfig, train  # noqa: E402
 
 from odonetd.nav.rotation import euler_to_dcm  # noqa: E402
 from odonetd.speed import metrics  # noqa: E402
+from odonetd.speed.cleaning import SAMPLE_RATE_HZ  # noqa: E402
 from odonetd.speed.config import ModelConfig, SpeedConfig  # noqa: E402
 from odonetd.speed.dataset import CleanedDrive, windows_at  # noqa: E402
 from odonetd.speed.labels import StoreData  # noqa: E402
@@ -70,10 +71,10 @@ def get_model(work: Path, tag: str, cds: dict[str, CleanedDrive], names: list[st
 
 
 def tail_range(cd: CleanedDrive, tail_s: float) -> tuple[tuple[float, float], tuple[float, float]]:
-    """(train range, test range) of a drive's end split, one window of guard between."""
+    """(train range, test range) of a drive's end split, one window (the recipe's) of guard between."""
     t_end = float(cd.t_s[-1])
     cut = t_end - tail_s
-    return (-np.inf, cut - 1.0), (cut, np.inf)
+    return (-np.inf, cut - pipeline.DEFAULT_TRAIN.arch.window / SAMPLE_RATE_HZ), (cut, np.inf)
 
 
 # ------------------------------------------------------------------------------ tables

@@ -32,7 +32,7 @@ from odonet import export  # noqa: E402
 from odonet.train import AugSpec, Segment, TrainConfig, train  # noqa: E402
 
 from odonetd.speed.config import ModelConfig  # noqa: E402
-from odonetd.speed.dataset import CleanedDrive, Compensation, windows_at  # noqa: E402
+from odonetd.speed.dataset import WINDOW, CleanedDrive, Compensation, windows_at  # noqa: E402
 from odonetd.speed.labels import StoreData, load_store  # noqa: E402
 from odonetd.speed.model import ModelError, OdoNetModel, sha256_file  # noqa: E402
 
@@ -56,7 +56,7 @@ def _as_drive(data: StoreData, sel: np.ndarray, name: str) -> CleanedDrive:
     return CleanedDrive(name, data.t_s[sel], data.x[sel], data.label_mps[sel], data.label_mps[sel], comp)
 
 
-def split_store(data: StoreData, holdout: float, length: int = 50) -> tuple[np.ndarray, np.ndarray]:
+def split_store(data: StoreData, holdout: float, length: int = WINDOW) -> tuple[np.ndarray, np.ndarray]:
     """Sample index ranges (train, held-back): the held-back part is the last ``holdout`` of the
     time-ordered samples, one window length apart from the training part."""
     n = len(data)
@@ -80,20 +80,21 @@ def finetune(
     onnx_path, card_path, pt_path = models / f"{stem}.onnx", models / f"{stem}.json", models / f"{stem}.pt"
     old = OdoNetModel.load(onnx_path, card_path, ModelConfig())  # refuses a model that does not match its card
     card = old.info.card
+    window = int(card["window"])  # the network's window (samples), checked against ModelConfig by load
     ts = card.get("torch_state") or {}
     if not pt_path.is_file() or sha256_file(pt_path) != ts.get("sha256"):
         raise ModelError(f"{pt_path}: torch weights missing or their sha256 differs from field 'torch_state.sha256' of {card_path}")
     data = data if data is not None else load_store(Path(store))
     for s in data.skipped_files:
         log(f"skipped {s}")
-    tr_idx, ho_idx = split_store(data, holdout)
+    tr_idx, ho_idx = split_store(data, holdout, window)
     train_cd = _as_drive(data, tr_idx, "store-train")
     ho_cd = _as_drive(data, ho_idx, "store-holdout")
-    tr_ends = train_cd.window_ends()
-    ho_ends = ho_cd.window_ends()
+    tr_ends = train_cd.window_ends(length=window)
+    ho_ends = ho_cd.window_ends(length=window)
     if len(tr_ends) < 500 or len(ho_ends) < 100:
         raise ValueError(f"{store}: too few windows with labels (train {len(tr_ends)}, held-back {len(ho_ends)}); need 500 and 100")
-    ho_w = windows_at(ho_cd.x, ho_ends)
+    ho_w = windows_at(ho_cd.x, ho_ends, window)
     ho_y = ho_cd.speed_label[ho_ends]
     old_rmse = float(np.sqrt(np.mean((old.predict_batch(ho_w) - ho_y) ** 2)))
     log(f"old model on the held-back {len(ho_ends)} windows: RMSE {old_rmse:.3f} m/s")

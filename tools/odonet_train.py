@@ -3,6 +3,7 @@
 
     .venv/bin/python tools/odonet_train.py                      # the committed model: all drives, seed 0
     .venv/bin/python tools/odonet_train.py --exclude wid_trial02 --out /tmp/m
+    .venv/bin/python tools/odonet_train.py --window 100 --out /tmp/m2s   # a 2 s model (speed.model.window: 100 to run it)
 
 The card records the drives (with the sha256 of their files), the compensation used for each,
 the training configuration, the validation RMSE, the ONNX sha256, parameter count and the
@@ -33,15 +34,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=pipeline.DEFAULT_TRAIN.seed)
     ap.add_argument("--epochs", type=int, default=pipeline.DEFAULT_TRAIN.epochs)
     ap.add_argument("--threads", type=int, default=pipeline.DEFAULT_TRAIN.threads)
+    ap.add_argument("--window", type=int, default=pipeline.DEFAULT_TRAIN.arch.window, help="window length in 50 Hz samples")
     ap.add_argument("--bias-source", default="auto", choices=("auto", "stationary", "navigator"))
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
+    if args.window < 16:
+        ap.error(f"--window: at least 16 samples (four pools of 2), got {args.window}")
     log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     cds = pipeline.clean_all(args.drives, args.only, bias_source=args.bias_source, log=log)
     for n in args.exclude:
         cds.pop(n, None)
-    cfg: TrainConfig = dataclasses.replace(pipeline.DEFAULT_TRAIN, seed=args.seed, epochs=args.epochs, threads=args.threads)
-    result = train(pipeline.segments(cds, list(cds)), None, cfg, log=log)
+    arch = dataclasses.replace(pipeline.DEFAULT_TRAIN.arch, window=args.window)
+    cfg: TrainConfig = dataclasses.replace(pipeline.DEFAULT_TRAIN, seed=args.seed, epochs=args.epochs, threads=args.threads, arch=arch)
+    result = train(pipeline.segments(cds, list(cds), length=cfg.arch.window), None, cfg, log=log)
     command = "python tools/odonet_train.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     card = pipeline.write_model(result, cds, args.out, command.strip())
     print(

@@ -10,9 +10,8 @@ trained from ``--seed`` on every other drive, scored on the test drive's windows
 5 m/s bin with the signed mean error (``odonetd.speed.metrics.speed_bins``).
 
 Why: at 50 Hz a 1 s window resolves the wheel-rotation line (``odonetd/speed/wheel_line.py``,
-k v = 2-6 Hz at 4-12 m/s) only to about 1 Hz, about 2 m/s. The daemon's contract is the card's
-50-sample window (``models/odonet.json``); a model of another window is refused by it, so this
-measures the network alone, in torch, on the offline cleaning (``odonetd.speed.dataset``).
+k v = 2-6 Hz at 4-12 m/s) only to about 1 Hz, about 2 m/s. The daemon refuses a model whose card's
+window differs from ``speed.model.window`` (50 by default), so this measures the network alone, in torch, on the offline cleaning (``odonetd.speed.dataset``).
 """
 
 from __future__ import annotations
@@ -32,12 +31,23 @@ from odonet import pipeline  # noqa: E402
 from odonet.train import train  # noqa: E402
 
 from odonetd.speed import metrics  # noqa: E402
+from odonetd.speed.cleaning import SAMPLE_RATE_HZ  # noqa: E402
 from odonetd.speed.dataset import windows_at  # noqa: E402
+
+
+def _parse_test(test: str) -> tuple[str, float | None]:
+    """``NAME`` (the whole drive left out) or ``NAME:tail=S`` (only its last S seconds)."""
+    name, _, opt = test.partition(":")
+    if not opt:
+        return name, None
+    if not opt.startswith("tail=") or not opt[5:].replace(".", "", 1).isdigit():
+        raise SystemExit(f"--test {test}: expected NAME or NAME:tail=SECONDS")
+    return name, float(opt[5:])
 
 
 def study(drives_dir: Path, windows: list[int], tests: list[str], seed: int, log) -> dict:
     cds = pipeline.clean_all(drives_dir, None, log=lambda *a: None)
-    missing = [t for t in tests if t not in cds]
+    missing = [t for t in tests if _parse_test(t)[0] not in cds]
     if missing:
         raise SystemExit(f"{drives_dir}: no drive {', '.join(missing)} (found {', '.join(cds)})")
     out: dict = {"seed": seed, "windows": {}}
@@ -46,10 +56,15 @@ def study(drives_dir: Path, windows: list[int], tests: list[str], seed: int, log
         per, est_all, ref_all = [], [], []
         for test in tests:
             t0 = time.perf_counter()
-            names = [n for n in cds if n != test]
-            res = train(pipeline.segments(cds, names, length=L), None, cfg, log=lambda *a: None)
-            cd = cds[test]
-            ends = cd.window_ends(length=L)
+            name, tail_s = _parse_test(test)
+            cd = cds[name]
+            if tail_s is None:  # the whole drive left out
+                names, t_train, t_test = [n for n in cds if n != name], None, None
+            else:  # the drive's last tail_s seconds left out, one window of guard before them
+                cut = float(cd.t_s[-1]) - tail_s
+                names, t_train, t_test = list(cds), {name: (-np.inf, cut - L / SAMPLE_RATE_HZ)}, (cut, np.inf)
+            res = train(pipeline.segments(cds, names, t_train, length=L), None, cfg, log=lambda *a: None)
+            ends = cd.window_ends(length=L, t_range=t_test)
             est = pipeline.torch_predictor(res.model)(windows_at(cd.x, ends, L).astype(np.float32))
             ref = cd.speed_ref_raw[ends]
             per.append({"drive": test, "samples": int(ends.size), "rmse": metrics.rmse(est, ref), "val_rmse": res.best_val_rmse})
@@ -74,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=Path, default=pipeline.DEFAULT_DRIVES, help="folder of drive folders")
     ap.add_argument("--windows", type=int, nargs="+", default=[50, 100], help="window lengths in 50 Hz samples")
-    ap.add_argument("--test", nargs="+", required=True, help="drives to leave out, one model each")
+    ap.add_argument("--test", nargs="+", required=True, help="drives to leave out, one model each; NAME:tail=90 leaves "
+                    "out only the drive's last 90 s (a car with one drive)")
     ap.add_argument("--seed", type=int, default=pipeline.DEFAULT_TRAIN.seed)
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = ap.parse_args(argv)

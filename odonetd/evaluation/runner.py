@@ -276,22 +276,23 @@ def _merge(a: dict, b: dict) -> None:
 _MODEL_CACHE: dict[str, Any] = {}
 
 
-def load_model_for(model_path: Path):
+def load_model_for(model_path: Path, overrides: dict | None = None):
     """The OdoNet model at ``model_path`` (card beside it, ``.json``) loaded and verified by the
-    daemon's own loader (:func:`odonetd.core.load_model`); cached. InputRefused when refused."""
+    daemon's own loader (:func:`odonetd.core.load_model`) against the model contract of the config
+    ``overrides`` (``speed.model``, e.g. ``window: 100`` for a 2 s model) over the defaults; cached.
+    InputRefused when refused."""
     from odonetd.config import config_from_mapping
     from odonetd.core import load_model
     from odonetd.params import ConfigError
     from odonetd.speed.model import ModelError
 
     model_path = Path(model_path)
-    key = str(model_path.resolve())
+    contract = copy.deepcopy(((overrides or {}).get("speed") or {}).get("model") or {})
+    contract.update(onnx_path=str(model_path), card_path=str(model_path.with_suffix(".json")))
+    key = (str(model_path.resolve()), repr(sorted(contract.items())))
     if key not in _MODEL_CACHE:
         try:
-            cfg = config_from_mapping(
-                {"speed": {"model": {"onnx_path": str(model_path), "card_path": str(model_path.with_suffix(".json"))}}},
-                source="<evaluation>",
-            )
+            cfg = config_from_mapping({"speed": {"model": contract}}, source="<evaluation>")
             _MODEL_CACHE[key] = load_model(cfg)
         except (ModelError, ConfigError, ValueError, OSError) as exc:
             raise InputRefused(f"--model {model_path}: {' '.join(str(exc).split())}") from None
@@ -389,7 +390,7 @@ def run_drive(
         overrides = copy.deepcopy(overrides or {})  # the caller's mapping serves the other modes too
         _merge(overrides, {"speed": {"wheel_line": {"enabled": False}}})
     cfg = drive_config(inst, model_path if use_model else None, overrides)
-    model = load_model_for(model_path) if use_model else None
+    model = load_model_for(model_path, overrides) if use_model else None
     records = _records(drive, StreamTiming(), keep_fix)
     gps0 = _gps0(records)
     # frames and samples stamped before the core's time base is GPS time (the first instants, on the

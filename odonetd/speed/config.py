@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Literal
 
 from odonetd.params import param, section
-from odonetd.speed.cleaning import CHANNELS, FRAME, SAMPLE_RATE_HZ, UNITS
+from odonetd.speed.cleaning import CHANNELS, FRAME, SAMPLE_RATE_HZ, UNITS, WINDOW_SAMPLES
 
 
 @dataclass(frozen=True)
@@ -17,7 +17,7 @@ class ModelConfig:
     onnx_path: Path = param(Path("models/odonet.onnx"), doc="the OdoNet network, one self-contained ONNX file")
     card_path: Path = param(Path("models/odonet.json"), doc="its model card (checked against the fields below)")
     sample_rate_hz: float = param(SAMPLE_RATE_HZ, lo=1.0, hi=1000.0, unit="Hz", doc="IMU rate the model was trained at")
-    window: int = param(50, lo=2, hi=1000, unit="samples", doc="window length")
+    window: int = param(WINDOW_SAMPLES, lo=2, hi=1000, unit="samples", doc="window length (the card's `window`)")
     channels: tuple[str, ...] = param(CHANNELS, doc="channel order of one input row")
     units: tuple[str, ...] = param(UNITS, doc="unit of each channel")
     frame: str = param(FRAME, doc="frame the channels are expressed in")

@@ -5,7 +5,7 @@ biases and mounting (:func:`drive_compensation`, the ONE place that decides wher
 from) through :mod:`odonetd.speed.cleaning`, with the reference speed at every sample time
 (raw, and a jump-robust GNSS speed used as the label: :func:`label_speed`).
 
-Windows end at sample ``i`` and cover samples ``i - 49 .. i``; a window's label is the cleaned
+Windows end at sample ``i`` and cover samples ``i - WINDOW + 1 .. i``; a window's label is the cleaned
 reference speed at its END time ``t[i]`` (the model estimates the current speed, so the daemon's
 output at time t needs no delay correction). The evaluation compares with the truth at the same
 instant.
@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from odonetd.data.drive import Drive, load_drive
-from odonetd.speed.cleaning import SAMPLE_RATE_HZ, compensate, resample, stack_channels
+from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES, compensate, resample, stack_channels
 
-WINDOW = 50
+WINDOW = WINDOW_SAMPLES
 
 
 @dataclass(frozen=True)

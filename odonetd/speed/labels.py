@@ -2,8 +2,8 @@
 
 A box learns its vehicle from its own drives (tools/odonet_finetune.py). While the fix is good,
 the daemon calls :meth:`LabelStore.add` for every compensated 50 Hz sample with the navigation
-filter's forward speed and its std. The store keeps the samples (not the 50x overlapping windows:
-a window is any 50 consecutive stored samples, so this takes 1/50 of the disk and loses nothing)
+filter's forward speed and its std. The store keeps the samples (not the overlapping windows:
+a window is any ``window`` consecutive stored samples, so this takes 1/50 of the disk and loses nothing)
 in chunk files ``labels-<start ms>.npz`` of ``chunk_s`` seconds, each written atomically (temp
 file, fsync, rename, fsync of the folder), and deletes the oldest chunks once the folder exceeds
 ``budget_mb``. A torn or foreign file in the folder is skipped on reading (counted), never fatal.
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from odonetd.speed.cleaning import CHANNELS, SAMPLE_RATE_HZ, UNITS
+from odonetd.speed.cleaning import CHANNELS, SAMPLE_RATE_HZ, UNITS, WINDOW_SAMPLES
 from odonetd.speed.config import LabelStoreConfig
 
 STORE_FORMAT = "odonet-labels/1"
@@ -214,7 +214,7 @@ class StoreData:
     def __len__(self) -> int:
         return len(self.t_s)
 
-    def window_ends(self, length: int = 50, stride: int = 1, rate_hz: float = SAMPLE_RATE_HZ) -> np.ndarray:
+    def window_ends(self, length: int = WINDOW_SAMPLES, stride: int = 1, rate_hz: float = SAMPLE_RATE_HZ) -> np.ndarray:
         """Indices ``i`` where samples ``i-length+1 .. i`` are consecutive (no gap) and the label finite."""
         if len(self.t_s) < length:
             return np.zeros(0, dtype=int)

@@ -2,10 +2,10 @@
 
 The daemon calls :meth:`PseudoOdometer.push` once per compensated 50 Hz sample (from
 :func:`odonetd.speed.cleaning.compensate` with the filter's current biases and mounting). Once
-the window holds one second it returns a :class:`PseudoOdoOutput` for the window's end time.
+the window is full (``ModelConfig.window`` samples, 1 s) it returns a :class:`PseudoOdoOutput` for the window's end time.
 A gap in the sample times longer than ``SpeedConfig.max_gap_s`` (or a time going backwards)
 restarts the window and the filter; a non-finite sample is counted and skipped, and it also
-restarts the window (the next second would otherwise hold a hole).
+restarts the window (the next window would otherwise hold a hole).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ offers every cleaned sample to a :class:`~odonetd.speed.labels.LabelStore`. What
 - labels are kept only while the filter is GNSS-aided: none inside the outage (after the
   ``core.gnss_aided_within_s`` grace), and their std is within ``max_label_sd_mps``;
 - the labels are the vehicle's speed: compared with the drive's ``speed_ref.csv``;
-- the stored samples are exactly what the network saw: the window of 50 stored samples ending at
+- the stored samples are exactly what the network saw: the window of stored samples ending at
   a sample, run through the model, gives the core's own raw network speed at that sample;
 - ``odonetd replay --labels DIR`` does the same from a recording file, and the result is what
   ``tools/odonet_finetune.py`` reads.

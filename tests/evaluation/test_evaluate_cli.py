@@ -16,6 +16,7 @@ import pytest
 from odonetd.data.drive import load_drive
 from odonetd.evaluation.schedule import drive_first_fix_s
 from odonetd.sim import GnssConfig, ImuErrors, LeverArms, Scenario, accelerate, brake, cruise, simulate, stop, to_drive_folder, turn
+from odonetd.speed.cleaning import WINDOW_SAMPLES
 
 REPO = Path(__file__).resolve().parents[2]
 TOOL = REPO / "tools" / "evaluate.py"
@@ -47,16 +48,17 @@ def sim_drive(tmp_path_factory) -> Path:
     return to_drive_folder(res, tmp_path_factory.mktemp("drives") / "sim_short")
 
 
-def write_constant_model(path: Path, speed_mps: float) -> Path:
-    """An ONNX "network" that answers ``speed_mps`` whatever the window, and its card (the daemon's
-    contract): the speed errors it gives are known exactly from the truth."""
+def write_constant_model(path: Path, speed_mps: float, window: int | None = None) -> Path:
+    """An ONNX "network" that answers ``speed_mps`` whatever the window's samples, and its card (the
+    daemon's contract; ``window`` samples, the default one if None): the speed errors it gives are
+    known exactly from the truth."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     from odonetd.speed.config import ModelConfig
     from odonetd.speed.model import CARD_FORMAT
 
-    mc = ModelConfig()
+    mc = ModelConfig() if window is None else ModelConfig(window=window)
     x = helper.make_tensor_value_info(mc.input_name, TensorProto.FLOAT, ["N", mc.window, len(mc.channels)])
     y = helper.make_tensor_value_info(mc.output_name, TensorProto.FLOAT, ["N", 1])
     nodes = [
@@ -123,7 +125,7 @@ def test_speed_json_keys_and_known_errors(sim_drive, speed_run):
     # the constant network: its raw error is the reference's distance from 5 m/s, exactly
     drive = load_drive(sim_drive)
     t = drive.imu.t_s
-    t = t[(t >= t[0] + 1.0)]  # outputs once the 1 s window is full
+    t = t[(t >= t[0] + WINDOW_SAMPLES / 50.0)]  # outputs once the window is full
     v = drive.speed_ref.at(t)
     assert d["samples"] >= 0.9 * t.size
     assert d["raw"]["rmse"] == pytest.approx(math.sqrt(np.nanmean((v - CONST_SPEED) ** 2)), rel=0.03)
@@ -153,6 +155,25 @@ def test_speed_table(speed_run):
 
 def test_refused_model_is_a_clear_error(sim_drive, tmp_path):
     _assert_one_line_error(evaluate("speed", str(sim_drive), "--model", str(tmp_path / "none.onnx")), "model file not found")
+
+
+def test_a_model_of_another_window_runs_with_that_window_configured(sim_drive, tmp_path):
+    """A 2 s model (card ``window`` twice the default) is refused against the default contract and
+    runs, its first output a window later, when ``--config`` sets ``speed.model.window`` to it."""
+    L = 2 * WINDOW_SAMPLES
+    model = write_constant_model(tmp_path / "long.onnx", CONST_SPEED, window=L)
+    _assert_one_line_error(evaluate("speed", str(sim_drive), "--model", str(model)), f"field 'window' does not match the configuration: expected {WINDOW_SAMPLES}, found {L}")
+    cfg = tmp_path / "long.yaml"
+    cfg.write_text(f"speed:\n  model:\n    window: {L}\n")
+    p = evaluate("speed", str(sim_drive), "--model", str(model), "--config", str(cfg), "--json")
+    assert p.returncode == 0, p.stderr
+    (d,) = json.loads(p.stdout)["drives"]
+    drive = load_drive(sim_drive)
+    t = drive.imu.t_s
+    short, long = t[t >= t[0] + WINDOW_SAMPLES / 50.0], t[t >= t[0] + L / 50.0]
+    assert 0.9 * long.size <= d["samples"] <= long.size < short.size  # one output per sample once the longer window is full
+    v = drive.speed_ref.at(long)
+    assert d["raw"]["rmse"] == pytest.approx(math.sqrt(np.nanmean((v - CONST_SPEED) ** 2)), rel=0.03)
 
 
 # -------------------------------------------------------------------------- outages

@@ -34,7 +34,7 @@ def _edit_card(card: Path, **changes) -> None:
 def test_committed_model_loads_and_predicts(committed_model):
     m = OdoNetModel.load(*committed_model, ModelConfig())
     rng = np.random.default_rng(0)
-    w = np.zeros((4, 50, 6), np.float32)
+    w = np.zeros((4, ModelConfig().window, 6), np.float32)
     w[..., 5] = -9.8
     w += rng.normal(0, 0.05, w.shape).astype(np.float32)
     one = [m.predict(w[i : i + 1]) for i in range(4)]
@@ -104,14 +104,14 @@ def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, c
     m = OdoNetModel.load(*committed_model, ModelConfig())
     cfg = SpeedConfig()
     po = PseudoOdometer(m, cfg)
-    lo, hi = 2000, 3000
+    lo, hi, L = 2000, 3000, cfg.model.window
     outs = []
     for i in range(lo, hi):
         o = po.push(float(cd.t_s[i]), cd.x[i, :3], cd.x[i, 3:])
         if o is not None:
             outs.append(o)
-    assert len(outs) == hi - lo - 49 and po.counters.outputs == len(outs)
-    ends = np.arange(lo + 49, hi)
+    assert len(outs) == hi - lo - (L - 1) and po.counters.outputs == len(outs)
+    ends = np.arange(lo + L - 1, hi)
     raw = m.predict_batch(windows_at(cd.x, ends))
     assert np.allclose([o.speed_raw_mps for o in outs], raw, atol=1e-4)
     filt = filter_series(make_postfilter(cfg), raw, cd.x[ends, 3])
@@ -124,12 +124,13 @@ def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, c
 def test_pseudo_odometer_restarts_after_gap_and_skips_bad_samples(committed_model):
     m = OdoNetModel.load(*committed_model, ModelConfig())
     po = PseudoOdometer(m, SpeedConfig())
+    L = SpeedConfig().model.window
     f = np.array([0.0, 0.0, -9.8])
-    got = [po.push(i * 0.02, np.zeros(3), f) for i in range(60)]
-    assert got[48] is None and got[49] is not None
-    assert po.push(10.0, np.zeros(3), f) is None  # a 8.8 s gap: the window starts again
+    got = [po.push(i * 0.02, np.zeros(3), f) for i in range(L + 10)]
+    assert got[L - 2] is None and got[L - 1] is not None  # the first output once the window is full
+    assert po.push(10.0, np.zeros(3), f) is None  # a gap of several seconds: the window starts again
     assert po.counters.gaps == 1
     assert po.push(10.02, np.array([np.nan, 0, 0]), f) is None
     assert po.counters.bad_samples == 1
-    outs = [po.push(10.04 + i * 0.02, np.zeros(3), f) for i in range(50)]
-    assert outs[48] is None and outs[49] is not None
+    outs = [po.push(10.04 + i * 0.02, np.zeros(3), f) for i in range(L)]
+    assert outs[L - 2] is None and outs[L - 1] is not None

@@ -167,7 +167,7 @@ def test_pseudo_odo_input_selects_the_navigators_measurement(source):
         o = po.push(k * 0.02, np.zeros(3), np.array([np.sin(0.1 * k) + 0.6, 0.0, -9.8]))
         if o is not None:
             outs.append(o)
-    assert len(outs) == 151
+    assert len(outs) == 200 - (cfg.model.window - 1)  # one output per sample once the window is full
     for o in outs:
         if source == "raw":  # the network's own output at its own time (clamped to >= 0 like the filters)
             assert o.measurement_t_s == o.t_s and o.measurement_mps == max(o.speed_raw_mps, 0.0)

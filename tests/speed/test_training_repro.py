@@ -46,17 +46,24 @@ def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_
         assert got == d["compensation"], f"{d['name']}: the mounting/bias estimate changed since training: {got} != {d['compensation']}"
     cfg = pipeline.DEFAULT_TRAIN
     assert cfg.to_dict() == card["training"]["config"], "the training recipe changed since the committed model"
-    res = train(pipeline.segments(cds, names), None, cfg, log=lambda *a: None)
+    res = train(pipeline.segments(cds, names, length=cfg.arch.window), None, cfg, log=lambda *a: None)
     assert abs(res.best_val_rmse - card["validation"]["rmse_mps"]) <= tol
     assert np.isfinite(res.best_val_rmse)
 
 
-def test_training_uses_the_architectures_window(car2_clean):
-    """A 2 s window (tools/odonet_window_study.py): the windows the trainer gathers are the net's
-    length, end at their label's sample, and the validation guard grows with them."""
+def test_training_uses_the_architectures_window(car2_clean, tmp_path):
+    """A window other than the shipped one: the windows the trainer gathers are the net's length,
+    end at their label's sample, the validation guard grows with them, and the exported model's
+    card and ONNX input carry that window, which the daemon loads only when configured for it."""
     from odonet.train import _Pool, block_split
 
-    L = 100
+    from odonetd.speed.cleaning import WINDOW_SAMPLES
+    from odonetd.speed.config import ModelConfig, SpeedConfig
+    from odonetd.speed.dataset import windows_at
+    from odonetd.speed.model import ModelError, OdoNetModel
+    from odonetd.speed.pseudo_odometer import PseudoOdometer
+
+    L = WINDOW_SAMPLES + 50  # not the default: a card written from the default would fail below
     seg = [Segment(car2_clean, car2_clean.window_ends(length=L, stride=7))]
     assert seg[0].ends.min() >= L - 1
     pool = _Pool(seg, L)
@@ -65,13 +72,39 @@ def test_training_uses_the_architectures_window(car2_clean):
     assert x.shape == (3, L, 6)
     assert torch.equal(x[:, -1, :], torch.from_numpy(car2_clean.x[e].astype(np.float32)))  # ends at the label
     assert torch.equal(x[:, 0, :], torch.from_numpy(car2_clean.x[e - L + 1].astype(np.float32)))
-    tr50, _ = block_split(car2_clean, seg[0].ends, 10.0, 5, window=50)
-    tr100, _ = block_split(car2_clean, seg[0].ends, 10.0, 5, window=L)
-    assert tr100.size < tr50.size  # a 2 s window drops more training windows around each validation block
+    tr_short, _ = block_split(car2_clean, seg[0].ends, 10.0, 5, window=50)
+    tr_long, _ = block_split(car2_clean, seg[0].ends, 10.0, 5, window=L)
+    assert tr_long.size < tr_short.size  # a longer window drops more training windows around each validation block
     cfg = dataclasses.replace(TrainConfig(), epochs=1, arch=ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8), window=L))
     res = train(seg, None, cfg, log=lambda *a: None)
     with torch.no_grad():
         out = res.model(torch.zeros(2, L, 6))
     assert out.shape == (2, 1) and torch.isfinite(out).all()
-    with pytest.raises(ValueError, match="gnssimu_drive0708a.*before the 100-sample window"):
+    with pytest.raises(ValueError, match=f"gnssimu_drive0708a.*before the {L}-sample window"):
         _Pool([Segment(car2_clean, car2_clean.window_ends(length=50, stride=7))], L)  # segments of 1 s windows
+    card = pipeline.write_model(res, {car2_clean.name: car2_clean}, tmp_path, "test")
+    assert card["window"] == L and card["input_shape"] == ["N", L, 6] and card["architecture"]["window"] == L
+    m = OdoNetModel.load(tmp_path / "odonet.onnx", tmp_path / "odonet.json", ModelConfig(window=L))
+    w = windows_at(car2_clean.x, e, L).astype(np.float32)
+    assert np.allclose(m.predict_batch(w), pipeline.torch_predictor(res.model)(w), atol=1e-4)  # ONNX of that window = torch
+    with pytest.raises(ModelError, match="window"):
+        OdoNetModel.load(tmp_path / "odonet.onnx", tmp_path / "odonet.json", ModelConfig())  # the daemon's default window
+    # the daemon's per-sample path with that window: the ring fills after L samples, then the batch path's speeds
+    po = PseudoOdometer(m, SpeedConfig(model=ModelConfig(window=L)))
+    lo, hi = 1000, 1300
+    outs = [po.push(float(car2_clean.t_s[i]), car2_clean.x[i, :3], car2_clean.x[i, 3:]) for i in range(lo, hi)]
+    assert all(o is None for o in outs[: L - 1]) and all(o is not None for o in outs[L - 1 :])
+    ends = np.arange(lo + L - 1, hi)
+    assert np.allclose([o.speed_raw_mps for o in outs[L - 1 :]], m.predict_batch(windows_at(car2_clean.x, ends, L)), atol=1e-4)
+
+
+def test_window_study_test_names():
+    """tools/odonet_window_study.py: a test drive left out whole, or only its tail (a car with one drive)."""
+    import odonet_window_study as study
+
+    assert study._parse_test("wid_trial02") == ("wid_trial02", None)
+    assert study._parse_test("gnssimu_drive0708a:tail=90") == ("gnssimu_drive0708a", 90.0)
+    assert study._parse_test("gnssimu_drive0708a:tail=12.5") == ("gnssimu_drive0708a", 12.5)
+    for bad in ("x:tail=", "x:tail=-3", "x:head=90", "x:tail=9o"):
+        with pytest.raises(SystemExit, match="expected NAME or NAME:tail=SECONDS"):
+            study._parse_test(bad)

@@ -24,9 +24,9 @@ OPSET = 17
 
 
 def export_onnx(model: OdoNet, path: Path, cfg: ModelConfig = ModelConfig()) -> None:
-    """Single-file ONNX (``dynamo=False``), dynamic batch, input ``(N, 50, 6)``."""
+    """Single-file ONNX (``dynamo=False``), dynamic batch, input ``(N, window, 6)``."""
     model = model.eval()
-    dummy = torch.zeros(1, cfg.window, len(cfg.channels))
+    dummy = torch.zeros(1, model.spec.window, len(cfg.channels))
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
     with warnings.catch_warnings():
@@ -76,7 +76,7 @@ def onnx_session(path: Path):
 
 
 def check_against_torch(model: OdoNet, onnx_path: Path, windows: np.ndarray) -> float:
-    """Max |onnxruntime - torch| of the scaled output over ``windows`` (N, 50, 6)."""
+    """Max |onnxruntime - torch| of the scaled output over ``windows`` (N, window, 6)."""
     sess = onnx_session(onnx_path)
     x = np.ascontiguousarray(windows, dtype=np.float32)
     y_ort = sess.run(None, {sess.get_inputs()[0].name: x})[0].reshape(-1)
@@ -86,16 +86,17 @@ def check_against_torch(model: OdoNet, onnx_path: Path, windows: np.ndarray) -> 
 
 
 def measure_cost(onnx_path: Path, n: int = 3000, window: np.ndarray | None = None) -> dict:
-    """Per-window inference time with onnxruntime, one thread, one (1, 50, 6) window per call."""
+    """Per-window inference time with onnxruntime, one thread, one (1, window, 6) window per call."""
     sess = onnx_session(onnx_path)
-    name = sess.get_inputs()[0].name
-    x = np.ascontiguousarray(window if window is not None else np.random.default_rng(0).normal(size=(1, 50, 6)), dtype=np.float32)
+    inp = sess.get_inputs()[0]
+    shape = (1, *inp.shape[1:])  # the graph's own (window, channels)
+    x = np.ascontiguousarray(window if window is not None else np.random.default_rng(0).normal(size=shape), dtype=np.float32)
     for _ in range(200):
-        sess.run(None, {name: x})
+        sess.run(None, {inp.name: x})
     ts = np.empty(n)
     for i in range(n):
         t0 = time.perf_counter()
-        sess.run(None, {name: x})
+        sess.run(None, {inp.name: x})
         ts[i] = time.perf_counter() - t0
     return {
         "median_us": round(float(np.median(ts)) * 1e6, 1),
@@ -126,12 +127,12 @@ def base_card(model: OdoNet, onnx_path: Path, state_path: Path, cfg: ModelConfig
         "name": "odonet",
         "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "sample_rate_hz": float(SAMPLE_RATE_HZ),
-        "window": cfg.window,
+        "window": model.spec.window,  # the model's own; the daemon refuses it unless speed.model.window agrees
         "channels": list(CHANNELS),
         "units": list(UNITS),
         "frame": FRAME,
         "input_layout": "NTC",
-        "input_shape": ["N", cfg.window, len(CHANNELS)],
+        "input_shape": ["N", model.spec.window, len(CHANNELS)],
         "input_name": cfg.input_name,
         "output_name": cfg.output_name,
         "output": "speed_scaled (N, 1) = forward speed / speed_scale, ReLU (>= 0)",

@@ -1,9 +1,10 @@
 """The OdoNet CNN in torch (training side only; the daemon runs the exported ONNX file).
 
-Input ``(N, 50, 6)`` time-major (the daemon's ring window as it is), compensated gyro (rad/s) and
-specific force (m/s^2) in the vehicle frame. Inside the graph: fixed per-channel scaling (no
-statistics learned from data, so the card's units are the whole contract), transpose to
-``(N, 6, 50)``, four Conv1d (+ BatchNorm) + ReLU layers each followed by a max-pool of 2 (50 -> 25 -> 12 -> 6 -> 3),
+Input ``(N, T, 6)`` time-major (the daemon's ring window as it is; T = ``ArchSpec.window``, 50
+samples = 1 s by default), compensated gyro (rad/s) and specific force (m/s^2) in the vehicle frame.
+Inside the graph: fixed per-channel scaling (no statistics learned from data, so the card's units
+are the whole contract), transpose to ``(N, 6, T)``, four Conv1d (+ BatchNorm) + ReLU layers each
+followed by a max-pool of 2 (T = 50: 50 -> 25 -> 12 -> 6 -> 3),
 flatten, dropout 0.5 -> FC -> ReLU -> dropout 0.5 -> FC -> ReLU -> FC -> ReLU = speed / 30.
 """
 
@@ -13,6 +14,8 @@ from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
+
+from odonetd.speed.cleaning import WINDOW_SAMPLES
 
 # input scaling: a typical magnitude per channel (gyro rad/s, accel m/s^2)
 INPUT_SCALE = (0.2, 0.2, 0.2, 3.0, 3.0, 3.0)
@@ -26,7 +29,7 @@ class ArchSpec:
     fc_units: tuple[int, ...] = (64, 32)
     dropout: float = 0.5
     batchnorm: bool = True  # after each convolution (folded into it in the exported graph)
-    window: int = 50
+    window: int = WINDOW_SAMPLES
     channels: int = 6
 
     def to_dict(self) -> dict:

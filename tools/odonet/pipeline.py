@@ -64,7 +64,7 @@ class Scored:
 def predict_drive(predict, cd: CleanedDrive, t_range: tuple[float, float] | None = None, speed_cfg: SpeedConfig = SpeedConfig()) -> Scored:
     """Raw, filtered (every filter) speeds and zero-velocity flags of one drive.
 
-    ``predict`` maps (M, 50, 6) windows to speeds (an onnxruntime model's ``predict_batch`` or a
+    ``predict`` maps (M, WINDOW, 6) windows to speeds (an onnxruntime model's ``predict_batch`` or a
     torch model). Filters run causally from the first window of the scored span.
     """
     ends = cd.window_ends(t_range=t_range)
@@ -124,7 +124,8 @@ def write_model(result: TrainResult, cds: dict[str, CleanedDrive], out_dir: Path
     onnx_path, pt_path, card_path = out_dir / f"{stem}.onnx", out_dir / f"{stem}.pt", out_dir / f"{stem}.json"
     export.export_onnx(result.model, onnx_path)
     export.save_state(result.model, pt_path)
-    some = np.concatenate([windows_at(cd.x, cd.window_ends(stride=97)) for cd in cds.values()])
+    L = result.model.spec.window
+    some = np.concatenate([windows_at(cd.x, cd.window_ends(length=L, stride=97), L) for cd in cds.values()])
     diff = export.check_against_torch(result.model, onnx_path, some)
     if diff > 1e-4:
         raise SystemExit(f"{onnx_path}: onnxruntime and torch differ by {diff:.2e} (> 1e-4)")

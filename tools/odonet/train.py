@@ -1,7 +1,7 @@
 """Training OdoNet on cleaned drives (torch, CPU, reproducible from a seed).
 
 Data: :func:`odonetd.speed.dataset.clean_drive` (the same cleaning the daemon runs), windows of
-50 samples, the cleaned reference speed at the window's end as label, MSE on speed / 30, Adam,
+``ArchSpec.window`` samples (50 = 1 s), the cleaned reference speed at the window's end as label, MSE on speed / 30, Adam,
 large batches, early stopping on a validation split made of whole time blocks (no window of the
 validation blocks overlaps one used for training: a guard of one window is dropped at each
 block edge).
