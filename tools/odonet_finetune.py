@@ -32,7 +32,8 @@ from odonet import export  # noqa: E402
 from odonet.train import AugSpec, Segment, TrainConfig, train  # noqa: E402
 
 from odonetd.speed.config import ModelConfig  # noqa: E402
-from odonetd.speed.dataset import WINDOW, CleanedDrive, Compensation, windows_at  # noqa: E402
+from odonetd.speed.cleaning import WINDOW_SAMPLES  # noqa: E402
+from odonetd.speed.dataset import CleanedDrive, Compensation, windows_at  # noqa: E402
 from odonetd.speed.labels import StoreData, load_store  # noqa: E402
 from odonetd.speed.model import ModelError, OdoNetModel, sha256_file  # noqa: E402
 
@@ -56,7 +57,7 @@ def _as_drive(data: StoreData, sel: np.ndarray, name: str) -> CleanedDrive:
     return CleanedDrive(name, data.t_s[sel], data.x[sel], data.label_mps[sel], data.label_mps[sel], comp)
 
 
-def split_store(data: StoreData, holdout: float, length: int = WINDOW) -> tuple[np.ndarray, np.ndarray]:
+def split_store(data: StoreData, holdout: float, length: int = WINDOW_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
     """Sample index ranges (train, held-back): the held-back part is the last ``holdout`` of the
     time-ordered samples, one window length apart from the training part."""
     n = len(data)

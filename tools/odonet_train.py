@@ -38,13 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bias-source", default="auto", choices=("auto", "stationary", "navigator"))
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    if args.window < 16:
-        ap.error(f"--window: at least 16 samples (four pools of 2), got {args.window}")
+    try:
+        arch = dataclasses.replace(pipeline.DEFAULT_TRAIN.arch, window=args.window)
+    except ValueError as exc:
+        ap.error(f"--window: {exc}")
     log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     cds = pipeline.clean_all(args.drives, args.only, bias_source=args.bias_source, log=log)
     for n in args.exclude:
         cds.pop(n, None)
-    arch = dataclasses.replace(pipeline.DEFAULT_TRAIN.arch, window=args.window)
     cfg: TrainConfig = dataclasses.replace(pipeline.DEFAULT_TRAIN, seed=args.seed, epochs=args.epochs, threads=args.threads, arch=arch)
     result = train(pipeline.segments(cds, list(cds), length=cfg.arch.window), None, cfg, log=log)
     command = "python tools/odonet_train.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))

@@ -40,9 +40,14 @@ def _parse_test(test: str) -> tuple[str, float | None]:
     name, _, opt = test.partition(":")
     if not opt:
         return name, None
-    if not opt.startswith("tail=") or not opt[5:].replace(".", "", 1).isdigit():
+    key, _, value = opt.partition("=")
+    try:
+        tail_s = float(value) if key == "tail" else -1.0
+    except ValueError:
+        tail_s = -1.0
+    if not tail_s > 0:
         raise SystemExit(f"--test {test}: expected NAME or NAME:tail=SECONDS")
-    return name, float(opt[5:])
+    return name, tail_s
 
 
 def study(drives_dir: Path, windows: list[int], tests: list[str], seed: int, log) -> dict:
@@ -94,8 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=pipeline.DEFAULT_TRAIN.seed)
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = ap.parse_args(argv)
-    if any(L < 16 for L in args.windows):
-        ap.error(f"--windows: at least 16 samples (four pools of 2), got {args.windows}")
+    for L in args.windows:
+        try:
+            dataclasses.replace(pipeline.DEFAULT_TRAIN.arch, window=L)
+        except ValueError as exc:
+            ap.error(f"--windows: {exc}")
     doc = study(args.drives, args.windows, args.test, args.seed, log=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc, indent=1) if args.json else table(doc))
     return 0

@@ -5,7 +5,7 @@ biases and mounting (:func:`drive_compensation`, the ONE place that decides wher
 from) through :mod:`odonetd.speed.cleaning`, with the reference speed at every sample time
 (raw, and a jump-robust GNSS speed used as the label: :func:`label_speed`).
 
-Windows end at sample ``i`` and cover samples ``i - WINDOW + 1 .. i``; a window's label is the cleaned
+Windows end at sample ``i`` and cover samples ``i - WINDOW_SAMPLES + 1 .. i``; a window's label is the cleaned
 reference speed at its END time ``t[i]`` (the model estimates the current speed, so the daemon's
 output at time t needs no delay correction). The evaluation compares with the truth at the same
 instant.
@@ -21,8 +21,6 @@ import numpy as np
 
 from odonetd.data.drive import Drive, load_drive
 from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES, compensate, resample, stack_channels
-
-WINDOW = WINDOW_SAMPLES
 
 
 @dataclass(frozen=True)
@@ -63,7 +61,7 @@ class CleanedDrive:
     def __len__(self) -> int:
         return len(self.t_s)
 
-    def window_ends(self, length: int = WINDOW, stride: int = 1, t_range: tuple[float, float] | None = None) -> np.ndarray:
+    def window_ends(self, length: int = WINDOW_SAMPLES, stride: int = 1, t_range: tuple[float, float] | None = None) -> np.ndarray:
         """Indices ``i`` of the windows ``[i-length+1, i]`` with a finite label (optionally ending in ``t_range``)."""
         ends = np.arange(length - 1, len(self.t_s), stride)
         ok = np.isfinite(self.speed_label[ends])
@@ -77,7 +75,7 @@ class CleanedDrive:
         return ends[ok]
 
 
-def windows_at(x: np.ndarray, ends: np.ndarray, length: int = WINDOW) -> np.ndarray:
+def windows_at(x: np.ndarray, ends: np.ndarray, length: int = WINDOW_SAMPLES) -> np.ndarray:
     """(M, length, C) float32 windows ending at ``ends`` (a copy)."""
     idx = ends[:, None] + np.arange(-length + 1, 1)[None, :]
     return np.ascontiguousarray(x[idx], dtype=np.float32)

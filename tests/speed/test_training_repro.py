@@ -108,3 +108,5 @@ def test_window_study_test_names():
     for bad in ("x:tail=", "x:tail=-3", "x:head=90", "x:tail=9o"):
         with pytest.raises(SystemExit, match="expected NAME or NAME:tail=SECONDS"):
             study._parse_test(bad)
+    with pytest.raises(ValueError, match=r"window 15: at least 16 samples for pools \[2, 2, 2, 2\]"):
+        ArchSpec(window=15)  # what the study and the trainer refuse before cleaning any drive

@@ -10,6 +10,7 @@ flatten, dropout 0.5 -> FC -> ReLU -> dropout 0.5 -> FC -> ReLU -> FC -> ReLU = 
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import torch
@@ -31,6 +32,11 @@ class ArchSpec:
     batchnorm: bool = True  # after each convolution (folded into it in the exported graph)
     window: int = WINDOW_SAMPLES
     channels: int = 6
+
+    def __post_init__(self) -> None:
+        need = math.prod(self.pools)  # each pool halves the time axis; below this the last stage is empty
+        if self.window < need:
+            raise ValueError(f"window {self.window}: at least {need} samples for pools {list(self.pools)}")
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

@@ -12,7 +12,8 @@ import numpy as np
 from odonetd.data.drive import find_drives, load_drive
 from odonetd.speed import metrics
 from odonetd.speed.config import SpeedConfig
-from odonetd.speed.dataset import WINDOW, CleanedDrive, clean_drive, windows_at
+from odonetd.speed.cleaning import WINDOW_SAMPLES
+from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
 from odonetd.speed.postfilter import ZeroVelocityDetector, filter_series, make_postfilter
 
 from . import export
@@ -39,7 +40,7 @@ def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_
 
 
 def segments(
-    cds: dict[str, CleanedDrive], names, t_range: dict[str, tuple[float, float]] | None = None, length: int = WINDOW
+    cds: dict[str, CleanedDrive], names, t_range: dict[str, tuple[float, float]] | None = None, length: int = WINDOW_SAMPLES
 ) -> list[Segment]:
     """The windows of ``length`` samples (the network's window) of each named drive, within its ``t_range``."""
     return [Segment(cds[n], cds[n].window_ends(length=length, t_range=(t_range or {}).get(n))) for n in names]
@@ -64,7 +65,7 @@ class Scored:
 def predict_drive(predict, cd: CleanedDrive, t_range: tuple[float, float] | None = None, speed_cfg: SpeedConfig = SpeedConfig()) -> Scored:
     """Raw, filtered (every filter) speeds and zero-velocity flags of one drive.
 
-    ``predict`` maps (M, WINDOW, 6) windows to speeds (an onnxruntime model's ``predict_batch`` or a
+    ``predict`` maps (M, WINDOW_SAMPLES, 6) windows to speeds (an onnxruntime model's ``predict_batch`` or a
     torch model). Filters run causally from the first window of the scored span.
     """
     ends = cd.window_ends(t_range=t_range)

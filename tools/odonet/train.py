@@ -30,7 +30,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from odonetd.speed.dataset import WINDOW, CleanedDrive
+from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
+from odonetd.speed.dataset import CleanedDrive
 
 from .net import ArchSpec, OdoNet, param_count
 
@@ -93,14 +94,14 @@ class TrainResult:
 
 
 def block_split(
-    drive: CleanedDrive, ends: np.ndarray, block_s: float, every: int, offset: int = 0, window: int = WINDOW
+    drive: CleanedDrive, ends: np.ndarray, block_s: float, every: int, offset: int = 0, window: int = WINDOW_SAMPLES
 ) -> tuple[np.ndarray, np.ndarray]:
     """Split window ends into (train, val) by time blocks; one window's span is dropped around each val block."""
     t = drive.t_s[ends]
     blk = np.floor((t - drive.t_s[0]) / block_s).astype(int)
     is_val = (blk % every) == (offset % every)
     # guard: drop training windows overlapping a validation window
-    guard = window / 50.0
+    guard = window / SAMPLE_RATE_HZ
     vt = t[is_val]
     if vt.size:
         # distance from each training window end to the nearest validation window end
@@ -157,7 +158,7 @@ def augment(x: torch.Tensor, aug: AugSpec, gen: torch.Generator) -> torch.Tensor
 class _Pool:
     """All segments' samples in one tensor, windows gathered by index on demand."""
 
-    def __init__(self, segments: list[Segment], window: int = WINDOW) -> None:
+    def __init__(self, segments: list[Segment], window: int = WINDOW_SAMPLES) -> None:
         xs, starts, labels = [], [], []
         off = 0
         for s in segments:
