@@ -21,6 +21,9 @@ from odonet import pipeline
 from odonet.net import ArchSpec
 from odonet.train import Segment, TrainConfig, train
 
+# TrainConfig options newer than the committed card, with the value its training ran with (off)
+CARD_PREDATES = {"ema_decay": 0.0}
+
 
 def test_same_seed_same_model(car2_clean):
     cfg = dataclasses.replace(TrainConfig(), epochs=2, arch=ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8)))
@@ -45,7 +48,8 @@ def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_
         got = cds[d["name"]].compensation.describe()
         assert got == d["compensation"], f"{d['name']}: the mounting/bias estimate changed since training: {got} != {d['compensation']}"
     cfg = pipeline.DEFAULT_TRAIN
-    assert cfg.to_dict() == card["training"]["config"], "the training recipe changed since the committed model"
+    recorded = {**CARD_PREDATES, **card["training"]["config"]}
+    assert cfg.to_dict() == recorded, "the training recipe changed since the committed model"
     res = train(pipeline.segments(cds, names, length=cfg.arch.window), None, cfg, log=lambda *a: None)
     assert abs(res.best_val_rmse - card["validation"]["rmse_mps"]) <= tol
     assert np.isfinite(res.best_val_rmse)
@@ -110,3 +114,65 @@ def test_window_study_test_names():
             study._parse_test(bad)
     with pytest.raises(ValueError, match=r"window 15: at least 16 samples for pools \[2, 2, 2, 2\]"):
         ArchSpec(window=15)  # what the study and the trainer refuse before cleaning any drive
+
+
+
+def test_weight_average_is_the_polyak_recursion(car2_clean):
+    """``ema_decay``: the average follows ``a <- d_k a + (1 - d_k) w`` with the ramped decay
+    ``d_k = min(d, (1 + k) / (10 + k))``, integer buffers are copied, the live weights train as
+    without averaging, and the model that comes back is the average that validated best."""
+    from odonet.net import OdoNet
+    from odonet.train import SPEED_SCALE, _Pool, _WeightAverage, block_split, predict_pool
+
+    small = ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8))
+    net = OdoNet(small)
+    avg = _WeightAverage(net, 0.9)
+    a = {n: v.clone() for n, v in net.state_dict().items()}
+    for k in range(1, 100):
+        with torch.no_grad():
+            for p in net.parameters():
+                p.add_(0.01 * k)
+            net.features[1].num_batches_tracked.add_(7)
+        avg.update(net)
+        d = min(0.9, (1 + k) / (10 + k))
+        w = net.state_dict()
+        for n, v in avg.state.items():
+            if v.dtype.is_floating_point:
+                assert torch.allclose(v, d * a[n] + (1 - d) * w[n], atol=1e-5), (k, n)
+            else:
+                assert torch.equal(v, w[n]), n
+        a = {n: v.clone() for n, v in avg.state.items()}
+    assert d == 0.9  # the ramp reached the decay
+    with pytest.raises(ValueError, match="ema_decay 1.0"):
+        _WeightAverage(net, 1.0)
+
+    seg = [Segment(car2_clean, car2_clean.window_ends(stride=3))]
+    cfg = dataclasses.replace(TrainConfig(), epochs=3, arch=small)
+    plain = train(seg, None, cfg, log=lambda *x: None)
+    averaged = train(seg, None, dataclasses.replace(cfg, ema_decay=0.99), log=lambda *x: None)
+    assert [h["train_rmse"] for h in averaged.history] == [h["train_rmse"] for h in plain.history]
+    assert [h["val_rmse"] for h in averaged.history] != [h["val_rmse"] for h in plain.history]
+    # the validation split train() draws from the seed, rebuilt here to score the returned model
+    offset = int(np.random.default_rng(cfg.seed).integers(cfg.val_every))
+    _, va = block_split(car2_clean, seg[0].ends, cfg.val_block_s, cfg.val_every, offset=offset)
+    vpool = _Pool([Segment(car2_clean, va)], small.window)
+    rmse = float(np.sqrt(np.mean((predict_pool(averaged.model, vpool) - vpool.y.numpy() * SPEED_SCALE) ** 2)))
+    assert abs(rmse - averaged.best_val_rmse) < 1e-4
+    assert averaged.best_val_rmse == min(h["val_rmse"] for h in averaged.history)
+
+
+def test_trainer_augmentation_overrides():
+    """tools/odonet_train.py --aug FIELD=VALUE: an ablation of one augmentation, the rest as shipped;
+    a field that does not exist or a value of the wrong type is refused with the field named."""
+    import odonet_train
+    from odonet.train import AugSpec
+
+    got = odonet_train._aug_overrides(["vib_gain=0", "roll_any_fraction=0.5", "enabled=true"])
+    assert got == dataclasses.replace(AugSpec(), vib_gain=0.0, roll_any_fraction=0.5)
+    assert odonet_train._aug_overrides([]) == AugSpec()
+    for bad, says in (("vib=0", "FIELD one of roll_deg"), ("vib_gain", "expected FIELD=VALUE"),
+                      ("vib_gain=lots", "vib_gain takes a number"), ("enabled=1", "enabled is true or false")):
+        with pytest.raises(ValueError, match=says):
+            odonet_train._aug_overrides([bad])
+    with pytest.raises(SystemExit):
+        odonet_train.main(["--aug", "vib=0", "--out", "/nonexistent"])  # refused before any drive is cleaned

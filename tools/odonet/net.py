@@ -37,6 +37,8 @@ class ArchSpec:
         need = math.prod(self.pools)  # each pool halves the time axis; below this the last stage is empty
         if self.window < need:
             raise ValueError(f"window {self.window}: at least {need} samples for pools {list(self.pools)}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout {self.dropout}: must lie in [0, 1)")
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

@@ -64,6 +64,9 @@ class TrainConfig:
     threads: int = 1
     val_block_s: float = 10.0
     val_every: int = 5  # every val_every-th block of each drive is validation (when no val set given)
+    # Polyak averaging: validate, keep and export an exponential moving average of the weights (and
+    # batch-norm statistics), updated after every step with this decay (0 = off, the last step's weights)
+    ema_decay: float = 0.0
     arch: ArchSpec = field(default_factory=ArchSpec)
     aug: AugSpec = field(default_factory=AugSpec)
 
@@ -184,6 +187,30 @@ class _Pool:
         return self.x[e[:, None] + self._offs[None, :]], self.y[torch.from_numpy(sel)]
 
 
+class _WeightAverage:
+    """Exponential moving average of a model's state (Polyak & Juditsky 1992): ``a <- d a + (1 - d) w``
+    after each step, with the decay ramped up as ``min(d, (1 + k) / (10 + k))`` over the first steps
+    ``k`` (so the start does not weigh the random initial weights). Integer buffers (batch-norm
+    step counts) are copied."""
+
+    def __init__(self, model: nn.Module, decay: float) -> None:
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"ema_decay {decay}: must lie in (0, 1)")
+        self.decay = decay
+        self.steps = 0
+        self.state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    def update(self, model: nn.Module) -> None:
+        self.steps += 1
+        d = min(self.decay, (1 + self.steps) / (10 + self.steps))
+        with torch.no_grad():
+            for k, v in model.state_dict().items():
+                if v.dtype.is_floating_point:
+                    self.state[k].mul_(d).add_(v.detach(), alpha=1 - d)
+                else:
+                    self.state[k].copy_(v)
+
+
 def predict_pool(model: nn.Module, pool: _Pool, batch: int = 4096) -> np.ndarray:
     model.eval()
     out = []
@@ -228,6 +255,7 @@ def train(
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr / 20) if cfg.cosine_lr else None
     loss_fn = nn.MSELoss()
+    ema = _WeightAverage(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
     best = (math.inf, -1, None)
     history: list[dict] = []
     t0 = time.perf_counter()
@@ -249,11 +277,17 @@ def train(
             loss = loss_fn(model(xb).reshape(-1), yb)
             loss.backward()
             opt.step()
+            if ema is not None:
+                ema.update(model)
             tot += float(loss.detach()) * len(sel)
             cnt += len(sel)
         if sched is not None:
             sched.step()
         train_rmse = math.sqrt(tot / cnt) * SPEED_SCALE
+        live = None
+        if ema is not None:  # judge (and keep) the averaged weights; training goes on from the live ones
+            live = {k: v.clone() for k, v in model.state_dict().items()}
+            model.load_state_dict(ema.state)
         if len(vpool):
             vp = predict_pool(model, vpool)
             val_rmse = float(np.sqrt(np.mean((vp - vy) ** 2)))
@@ -264,6 +298,8 @@ def train(
         if val_rmse < best[0] - 1e-6:
             best = (val_rmse, epoch + 1, {k: v.clone() for k, v in model.state_dict().items()})
             mark = " *"
+        if live is not None:
+            model.load_state_dict(live)
         bar = "#" * int(20 * (epoch + 1) / cfg.epochs)
         log(f"[{bar:<20}] epoch {epoch + 1:3d}/{cfg.epochs} train {train_rmse:.3f} val {val_rmse:.3f} m/s "
             f"({time.perf_counter() - t0:.0f} s){mark}")
