@@ -74,12 +74,15 @@ def main(argv: list[str] | None = None) -> int:
         aug = _aug_overrides(args.aug)
     except ValueError as exc:
         ap.error(f"--aug: {exc}")
+    try:
+        cfg: TrainConfig = dataclasses.replace(pipeline.DEFAULT_TRAIN, seed=args.seed, epochs=args.epochs, threads=args.threads,
+                                               arch=arch, ema_decay=args.ema, aug=aug)
+    except ValueError as exc:
+        ap.error(str(exc))
     log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     cds = pipeline.clean_all(args.drives, args.only, bias_source=args.bias_source, log=log)
     for n in args.exclude:
         cds.pop(n, None)
-    cfg: TrainConfig = dataclasses.replace(pipeline.DEFAULT_TRAIN, seed=args.seed, epochs=args.epochs, threads=args.threads, arch=arch,
-                                          ema_decay=args.ema, aug=aug)
     result = train(pipeline.segments(cds, list(cds), length=cfg.arch.window), None, cfg, log=log)
     command = "python tools/odonet_train.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
     card = pipeline.write_model(result, cds, args.out, command.strip())

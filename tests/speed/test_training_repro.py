@@ -161,7 +161,7 @@ def test_weight_average_is_the_polyak_recursion(car2_clean):
     assert averaged.best_val_rmse == min(h["val_rmse"] for h in averaged.history)
 
 
-def test_trainer_augmentation_overrides():
+def test_trainer_augmentation_overrides(capsys):
     """tools/odonet_train.py --aug FIELD=VALUE: an ablation of one augmentation, the rest as shipped;
     a field that does not exist or a value of the wrong type is refused with the field named."""
     import odonet_train
@@ -174,5 +174,10 @@ def test_trainer_augmentation_overrides():
                       ("vib_gain=lots", "vib_gain takes a number"), ("enabled=1", "enabled is true or false")):
         with pytest.raises(ValueError, match=says):
             odonet_train._aug_overrides([bad])
-    with pytest.raises(SystemExit):
-        odonet_train.main(["--aug", "vib=0", "--out", "/nonexistent"])  # refused before any drive is cleaned
+    for argv, says in ((["--aug", "vib=0"], "--aug: 'vib=0'"), (["--dropout", "1.0"], "dropout 1.0: must lie in"),
+                       (["--ema", "1.0"], "ema_decay 1.0: must lie in")):
+        with pytest.raises(SystemExit):  # refused before any drive is cleaned (the folder does not exist)
+            odonet_train.main([*argv, "--out", "/nonexistent", "--drives", "/nonexistent"])
+        assert says in capsys.readouterr().err
+    with pytest.raises(ValueError, match=r"dropout 1.0: must lie in \[0, 1\)"):
+        ArchSpec(dropout=1.0)

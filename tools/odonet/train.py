@@ -70,6 +70,10 @@ class TrainConfig:
     arch: ArchSpec = field(default_factory=ArchSpec)
     aug: AugSpec = field(default_factory=AugSpec)
 
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay {self.ema_decay}: must lie in [0, 1) (0 = no averaging)")
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["arch"] = self.arch.to_dict()
