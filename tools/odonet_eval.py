@@ -424,8 +424,8 @@ def main(argv=None) -> int:
         if "single" in parts:
             report["single"] = score_set([s], f"{CAR2}: last {TEST_TAIL_S:g} s, model trained without them")
             plot_series([s], args.out / "single_series.png", DEFAULT_FILTER)
-        unseen = lodo_scored + [s]
-        report["unseen_pooled"] = score_set(unseen, "all unseen data pooled (lodo + 0708a tail)")
+        if lodo_scored is not None:  # --parts single alone scores the tail only
+            report["unseen_pooled"] = score_set(lodo_scored + [s], "all unseen data pooled (lodo + 0708a tail)")
     if "cross" in parts:
         s_w, s_c, _ = part_cross(cds, args.out, cfg, args.reuse)
         report["cross_wid_to_car2"] = score_set([s_w], "cross-vehicle: trained on WID only, scored on 0708a")
