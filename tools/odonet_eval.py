@@ -40,7 +40,6 @@ from odonet.train import Segment, TrainConfig, train  # noqa: E402
 
 from odonetd.nav.rotation import euler_to_dcm  # noqa: E402
 from odonetd.speed import metrics  # noqa: E402
-from odonetd.speed.cleaning import SAMPLE_RATE_HZ  # noqa: E402
 from odonetd.speed.config import ModelConfig, SpeedConfig  # noqa: E402
 from odonetd.speed.dataset import CleanedDrive, windows_at  # noqa: E402
 from odonetd.speed.labels import StoreData  # noqa: E402
@@ -68,13 +67,6 @@ def get_model(work: Path, tag: str, cds: dict[str, CleanedDrive], names: list[st
         pipeline.write_model(res, sub, d, f"tools/odonet_eval.py ({tag})", extra={"eval_tag": tag, "t_range": t_range})
         log(f"   best epoch {res.best_epoch}, validation RMSE {res.best_val_rmse:.3f} m/s, {res.seconds:.0f} s")
     return OdoNetModel.load(d / "odonet.onnx", d / "odonet.json", ModelConfig())
-
-
-def tail_range(cd: CleanedDrive, tail_s: float) -> tuple[tuple[float, float], tuple[float, float]]:
-    """(train range, test range) of a drive's end split, one window (the recipe's) of guard between."""
-    t_end = float(cd.t_s[-1])
-    cut = t_end - tail_s
-    return (-np.inf, cut - pipeline.DEFAULT_TRAIN.arch.window / SAMPLE_RATE_HZ), (cut, np.inf)
 
 
 # ------------------------------------------------------------------------------ tables
@@ -175,7 +167,7 @@ def part_lodo(cds, work, cfg, reuse):
 
 
 def part_single(cds, work, cfg, reuse):
-    tr, te = tail_range(cds[CAR2], TEST_TAIL_S)
+    tr, te = pipeline.tail_range(cds[CAR2], TEST_TAIL_S, pipeline.DEFAULT_TRAIN.arch.window)
     m = get_model(work, f"single-{CAR2}", cds, list(cds), {CAR2: tr}, cfg, reuse)
     return pipeline.predict_drive(m.predict_batch, cds[CAR2], t_range=te), m, te
 
@@ -350,7 +342,7 @@ def part_adapt(cds, work, cfg, reuse, minutes=(1.0, 2.0, 2.9)):
     wid = [n for n in cds if n.startswith("wid")]
     base = get_model(work, "wid-only", cds, wid, None, cfg, reuse)
     cd = cds[CAR2]
-    _, te = tail_range(cd, TEST_TAIL_S)
+    _, te = pipeline.tail_range(cd, TEST_TAIL_S, pipeline.DEFAULT_TRAIN.arch.window)
     before = pipeline.predict_drive(base.predict_batch, cd, t_range=te)
     res = {"test": f"last {TEST_TAIL_S:g} s of {CAR2} against speed_ref", "before": pipeline.report(before, DEFAULT_FILTER, DEFAULT_ZV)}
     log(f"\nadaptation: WID-only model on the last {TEST_TAIL_S:g} s of {CAR2}: raw {res['before']['raw']['rmse']:.3f} filtered {res['before']['filtered']['rmse']:.3f} m/s")

@@ -31,7 +31,6 @@ from odonet import pipeline  # noqa: E402
 from odonet.train import train  # noqa: E402
 
 from odonetd.speed import metrics  # noqa: E402
-from odonetd.speed.cleaning import SAMPLE_RATE_HZ  # noqa: E402
 from odonetd.speed.dataset import windows_at  # noqa: E402
 
 
@@ -66,8 +65,8 @@ def study(drives_dir: Path, windows: list[int], tests: list[str], seed: int, log
             if tail_s is None:  # the whole drive left out
                 names, t_train, t_test = [n for n in cds if n != name], None, None
             else:  # the drive's last tail_s seconds left out, one window of guard before them
-                cut = float(cd.t_s[-1]) - tail_s
-                names, t_train, t_test = list(cds), {name: (-np.inf, cut - L / SAMPLE_RATE_HZ)}, (cut, np.inf)
+                train_range, t_test = pipeline.tail_range(cd, tail_s, L)
+                names, t_train = list(cds), {name: train_range}
             res = train(pipeline.segments(cds, names, t_train, length=L), None, cfg, log=lambda *a: None)
             ends = cd.window_ends(length=L, t_range=t_test)
             est = pipeline.torch_predictor(res.model)(windows_at(cd.x, ends, L).astype(np.float32))

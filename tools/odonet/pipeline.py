@@ -12,7 +12,7 @@ import numpy as np
 from odonetd.data.drive import find_drives, load_drive
 from odonetd.speed import metrics
 from odonetd.speed.config import SpeedConfig
-from odonetd.speed.cleaning import WINDOW_SAMPLES
+from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
 from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
 from odonetd.speed.postfilter import ZeroVelocityDetector, filter_series, make_postfilter
 
@@ -37,6 +37,13 @@ def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_
     if not out:
         raise SystemExit(f"no drive folders under {root}")
     return out
+
+
+def tail_range(cd: CleanedDrive, tail_s: float, window: int = WINDOW_SAMPLES) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(train range, test range) of a drive's end split: its last ``tail_s`` seconds for the test,
+    the rest up to one ``window`` (samples) before them for training (no window spans both)."""
+    cut = float(cd.t_s[-1]) - tail_s
+    return (-np.inf, cut - window / SAMPLE_RATE_HZ), (cut, np.inf)
 
 
 def segments(
