@@ -89,7 +89,7 @@ DATA_IDS = {"ODONETD_SPEED": 0x0D01, "ODONETD_STATUS": 0x0D02, "ODONETD_PSEUDO_O
 class FusionMode(enum.IntEnum):
     INITIALISING = 0  # no speed yet (alignment, first fixes)
     GNSS_AIDED = 1  # INS with GNSS updates
-    PSEUDO_ODO = 2  # GNSS absent, INS aided by the network's pseudo-odometer (and NHC/ZUPT)
+    PSEUDO_ODO = 2  # GNSS absent, INS aided by a speed from the IMU: the network's pseudo-odometer or the wheel-rotation line (and NHC/ZUPT)
     DEAD_RECKONING = 3  # neither GNSS nor pseudo-odometer: INS with constraints only
     DISABLED = 4  # output switched off or a fault that stops the estimate
 

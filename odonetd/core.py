@@ -622,8 +622,11 @@ class ProcessingCore:
             return cf.FusionMode.INITIALISING
         if sol.mode == FusionMode.GNSS_AIDED:
             return cf.FusionMode.GNSS_AIDED
+        # PSEUDO_ODO: a speed from the IMU aids the filter, the network's (within the last second) or
+        # the wheel line's, which measures every few seconds and meanwhile holds the network's out
+        # (_wheel_line_live; until 2026-12-18 that time was reported as dead reckoning)
         last = self.nav.health.updates["pseudo_odo"].last_t_s
-        if math.isfinite(last) and sol.t_s - last <= 1.0:
+        if (math.isfinite(last) and sol.t_s - last <= 1.0) or self._wheel_line_live(sol.t_s):
             return cf.FusionMode.PSEUDO_ODO
         return cf.FusionMode.DEAD_RECKONING
 

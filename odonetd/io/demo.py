@@ -1,7 +1,8 @@
 """``odonetd demo``: the daemon's main job on a drive the project generates itself.
 
 At first run the simulator (:mod:`odonetd.sim`) makes a two-minute drive with a consumer-grade
-IMU mounted slightly askew, RTK GNSS and a 30 s GNSS outage; the drive is converted into a
+IMU mounted slightly askew (road vibration with the wheel-rotation line of a real car,
+:meth:`odonetd.sim.imu.ImuErrors.with_wheel_line`), RTK GNSS and a 30 s GNSS outage; the drive is converted into a
 recording (the bytes the two serial ports would carry, :mod:`odonetd.io.drive_stream`) and
 cached (``$XDG_CACHE_HOME/odonetd/``, or a temporary folder). The recording is then replayed
 through the real pipeline (:class:`odonetd.core.ProcessingCore` with the shipped OdoNet model)
@@ -28,11 +29,12 @@ from odonetd.io.can_output import CanOutput, OutFrame, PythonCanBackend
 from odonetd.io.replay import replay_records
 from odonetd.recorder import read_recording
 
-DEMO_VERSION = "v3"
+DEMO_VERSION = "v4"
 MOUNTING_DEG = (0.0, 1.5, 2.0)  # roll, pitch, yaw of the IMU in the vehicle (known to the box: "fine")
 IMU_FROM_AXLE_V = (1.2, 0.0, -0.8)
 ANTENNA_FROM_IMU_V = (0.3, -0.05, -0.6)
 OUTAGE_S = (75.0, 105.0)
+SIM_WHEEL_K_HZ_PER_MPS = 0.55  # the simulated car's wheel line, 1 / (2 pi r): the WID car's
 
 
 def demo_scenario():
@@ -84,7 +86,8 @@ def ensure_demo_drive(folder: Path | None = None, seed: int = 7) -> tuple[Path, 
         return drive_dir, rec
     res = simulate(
         demo_scenario(),
-        ImuErrors.consumer_mems(vibration_accel_rms_mps2=0.15, vibration_gyro_rms_rad_s=0.003),
+        ImuErrors.consumer_mems(vibration_accel_rms_mps2=0.15, vibration_gyro_rms_rad_s=0.003,
+                               vibration_highpass_hz=1.0).with_wheel_line(SIM_WHEEL_K_HZ_PER_MPS),
         GnssConfig(outages=(OUTAGE_S,)),
         mounting=np.radians(MOUNTING_DEG),
         lever_arms=LeverArms(IMU_FROM_AXLE_V, ANTENNA_FROM_IMU_V),
@@ -186,4 +189,9 @@ def run_demo(scenario: str = "demo", every_s: float = 2.0, realtime: bool = Fals
         f"{len(arr)} valid; {state['bad']} failed their CRC). Speed error against the truth: RMSE {rmse:.2f} m/s "
         f"overall, {rmse_out:.2f} m/s during the GNSS outage. {stats.records} records in "
         f"{time.monotonic() - t_start:.1f} s.")
+    wl = core.wheel_line
+    if wl is not None:
+        k = f"k = {wl.k_hz_per_mps:.3f} Hz per m/s learned with GNSS" if wl.k_known else "k not learned"
+        out(f"Wheel-rotation line (simulated at k = {SIM_WHEEL_K_HZ_PER_MPS:.3f}): {k}, "
+            f"{wl.counters.measurements} speed measurements while GNSS was out.")
     return 0 if state["bad"] == 0 and len(arr) > 0 else 1

@@ -17,12 +17,21 @@ horizontal error; highway, 245 s: 3.6 mm and 8.7 cm; the "average" error falls a
 (1 mm at 200 Hz), i.e. it is the INS's second-order algorithm error, not the simulator's.
 
 Errors (:class:`ImuErrors`), applied in this order to each clean sample ``x``:
-``y = (1 + scale) * x + bias_const + bias_gm(t) + white (+ road vibration)``, then faults (bias step / stuck axis),
+``y = (1 + scale) * x + bias_const + bias_gm(t) + white (+ road vibration + wheel line)``, then faults (bias step / stuck axis),
 quantisation to a least significant bit, and saturation at a range. White noise is given as a
 density (gyro ARW in rad/sqrt(s), accel VRW in m/s/sqrt(s)): the per-sample standard deviation
 of an averaged sample is ``density / sqrt(dt)``. The Gauss-Markov biases are first-order with
 standard deviation ``sigma`` and correlation time ``tau``, started from their stationary
 distribution.
+
+The wheel line (off by default) is the vibration a car's turning wheels put into the body (tyre
+non-uniformity, imbalance): on every axis a sinusoid at the wheel's rotation frequency
+``f = k v`` and one at ``2 f``, ``k = 1 / (2 pi r)`` Hz per m/s, with the phase of the wheel's
+angle ``2 pi k integral(v dt)``. The real drives carry it (:mod:`odonetd.speed.wheel_line`; k =
+0.55 Hz per m/s on the WID car); :meth:`ImuErrors.with_wheel_line` gives amplitudes of the order
+measured on them (``tools/wheel_line_report.py``, and at 7-11 m/s a first harmonic of 0.03-0.12 m/s^2
+and 1-7 mrad/s per axis, by a 256-sample FFT of steady cruising). Without it the simulated
+vibration has no speed cue but its level, which a network trained on real drives need not read.
 """
 
 from __future__ import annotations
@@ -100,18 +109,38 @@ class ImuErrors:
     vibration_accel_rms_mps2: float = 0.0
     vibration_gyro_rms_rad_s: float = 0.0
     vibration_tau_s: float = 0.05
+    # > 0: the vibration through a 2nd-order Butterworth high-pass at this corner (a body that
+    # shakes about its mean position: no velocity random walk below the corner); 0: as generated
+    vibration_highpass_hz: float = 0.0
+    # wheel line (module docstring): k in Hz per m/s (0 = none), the amplitude of the first and
+    # second harmonic per IMU axis at 10 m/s, scaled with the speed like the vibration
+    wheel_line_k_hz_per_mps: float = 0.0
+    wheel_line_accel_mps2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wheel_line_gyro_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wheel_line_second_harmonic: float = 0.7  # amplitude of 2 f relative to f
     faults: tuple[ImuFault, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
-        for name in ("gyro_bias_rad_s", "accel_bias_mps2", "gyro_scale", "accel_scale"):
+        for name in ("gyro_bias_rad_s", "accel_bias_mps2", "gyro_scale", "accel_scale", "wheel_line_accel_mps2", "wheel_line_gyro_rad_s"):
             object.__setattr__(self, name, _vec3(getattr(self, name)))
-        for name in ("arw_rad_per_sqrt_s", "vrw_mps_per_sqrt_s", "gyro_gm_sigma_rad_s", "accel_gm_sigma_mps2", "gyro_lsb_rad_s", "accel_lsb_mps2", "vibration_accel_rms_mps2", "vibration_gyro_rms_rad_s"):
+        for name in ("arw_rad_per_sqrt_s", "vrw_mps_per_sqrt_s", "gyro_gm_sigma_rad_s", "accel_gm_sigma_mps2", "gyro_lsb_rad_s", "accel_lsb_mps2", "vibration_accel_rms_mps2", "vibration_gyro_rms_rad_s", "wheel_line_k_hz_per_mps", "wheel_line_second_harmonic", "vibration_highpass_hz"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"ImuErrors.{name} = {getattr(self, name)!r}: must be >= 0")
         for name in ("gyro_gm_tau_s", "accel_gm_tau_s", "gyro_range_rad_s", "accel_range_mps2", "vibration_tau_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"ImuErrors.{name} = {getattr(self, name)!r}: must be > 0")
+        for name in ("wheel_line_accel_mps2", "wheel_line_gyro_rad_s"):
+            if not all(a >= 0.0 for a in getattr(self, name)):
+                raise ValueError(f"ImuErrors.{name} = {getattr(self, name)!r}: amplitudes must be >= 0")
         object.__setattr__(self, "faults", tuple(self.faults))
+
+    def with_wheel_line(self, k_hz_per_mps: float = 0.55) -> "ImuErrors":
+        """These errors plus a wheel line of the real drives' order (module docstring): per axis
+        (x, y, z) 0.06 / 0.08 / 0.06 m/s^2 and 4 / 2 / 1.5 mrad/s at 10 m/s."""
+        from dataclasses import replace
+
+        return replace(self, wheel_line_k_hz_per_mps=k_hz_per_mps, wheel_line_accel_mps2=(0.06, 0.08, 0.06),
+                       wheel_line_gyro_rad_s=(0.004, 0.002, 0.0015))
 
     @staticmethod
     def perfect() -> "ImuErrors":
@@ -203,6 +232,40 @@ def _gauss_markov(rng: np.random.Generator, n: int, dt: float, sigma: float, tau
     return out
 
 
+def high_pass(x: Array, dt: float, corner_hz: float) -> Array:
+    """(N, k) ``x`` through a 2nd-order Butterworth high-pass (bilinear transform with the corner
+    pre-warped; zero initial state), column by column."""
+    if not 0.0 < corner_hz < 0.5 / dt:
+        raise ValueError(f"high-pass corner {corner_hz!r} Hz: must be in (0, {0.5 / dt:g}) (Nyquist)")
+    K = np.tan(np.pi * corner_hz * dt)
+    norm = 1.0 / (1.0 + np.sqrt(2.0) * K + K * K)
+    b0, b1, b2 = norm, -2.0 * norm, norm
+    a1, a2 = 2.0 * (K * K - 1.0) * norm, (1.0 - np.sqrt(2.0) * K + K * K) * norm
+    y = np.zeros_like(x)
+    x1 = x2 = y1 = y2 = np.zeros(x.shape[1])
+    for i in range(x.shape[0]):  # direct form I
+        y[i] = b0 * x[i] + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2
+        x2, x1, y2, y1 = x1, x[i], y1, y[i]
+    return y
+
+
+def wheel_line(t: Array, speed_mps: Array, err: ImuErrors, rng: np.random.Generator) -> tuple[Array, Array]:
+    """(accel, gyro) (N, 3) of the wheel line (module docstring): on axis j,
+    ``a_j s(v) [sin(phi + p_j) + h sin(2 phi + q_j)]`` with ``phi = 2 pi k integral(v dt)`` (the
+    wheel's angle, trapezoid), ``s(v) = clip(v / 10, 0, 1.5)`` and random phases p, q per axis."""
+    v = np.clip(speed_mps, 0.0, None)
+    dphi = np.concatenate([[0.0], 0.5 * (v[1:] + v[:-1]) * np.diff(t)])
+    phi = 2.0 * np.pi * err.wheel_line_k_hz_per_mps * np.cumsum(dphi)
+    scale = np.clip(v / 10.0, 0.0, 1.5)[:, None]
+    p = rng.uniform(0.0, 2.0 * np.pi, (2, 2, 3))  # (accel/gyro, harmonic, axis)
+    h = err.wheel_line_second_harmonic
+    out = []
+    for i, amp in enumerate((err.wheel_line_accel_mps2, err.wheel_line_gyro_rad_s)):
+        wave = np.sin(phi[:, None] + p[i, 0][None, :]) + h * np.sin(2.0 * phi[:, None] + p[i, 1][None, :])
+        out.append(scale * np.asarray(amp)[None, :] * wave)
+    return out[0], out[1]
+
+
 def apply_errors(
     t: Array,
     omega_true: Array,
@@ -223,8 +286,14 @@ def apply_errors(
     f = (1.0 + np.asarray(err.accel_scale))[None, :] * f_true + ba + wa
     if speed_mps is not None and (err.vibration_accel_rms_mps2 > 0 or err.vibration_gyro_rms_rad_s > 0):
         scale = np.clip(np.asarray(speed_mps, dtype=float) / 10.0, 0.0, 1.5)[:, None]
-        f = f + scale * _gauss_markov(rng, n, dt, err.vibration_accel_rms_mps2, err.vibration_tau_s)
-        omega = omega + scale * _gauss_markov(rng, n, dt, err.vibration_gyro_rms_rad_s, err.vibration_tau_s)
+        vib_f = scale * _gauss_markov(rng, n, dt, err.vibration_accel_rms_mps2, err.vibration_tau_s)
+        vib_w = scale * _gauss_markov(rng, n, dt, err.vibration_gyro_rms_rad_s, err.vibration_tau_s)
+        if err.vibration_highpass_hz > 0.0:
+            vib_f, vib_w = high_pass(vib_f, dt, err.vibration_highpass_hz), high_pass(vib_w, dt, err.vibration_highpass_hz)
+        f, omega = f + vib_f, omega + vib_w
+    if speed_mps is not None and err.wheel_line_k_hz_per_mps > 0.0:
+        f_line, omega_line = wheel_line(t, np.asarray(speed_mps, dtype=float), err, rng)
+        f, omega = f + f_line, omega + omega_line
     for fault in err.faults:
         arr = omega if fault.sensor == "gyro" else f
         sel = (t >= fault.t_start_s) & (t < fault.t_end_s)

@@ -32,9 +32,20 @@ def test_demo_runs_the_pipeline_and_ends_by_itself(tmp_path, shipped_model):
     assert lines[0].startswith("odonetd demo: a ") and "virtual CAN bus" in lines[0]
     rows = [ln for ln in lines if ln[:7].strip().replace(".", "").isdigit()]
     assert len(rows) > 40  # one line every 2 s of the two-minute drive
-    assert "failed their CRC" in lines[-1] and " 0 failed their CRC" in lines[-1]
-    rmse = float(lines[-1].split("RMSE ")[1].split(" ")[0])
-    assert rmse < 1.0, lines[-1]  # measured 0.57 m/s (1.02 in its 30 s GNSS outage)
+    summary = next(ln for ln in lines if "failed their CRC" in ln)
+    assert " 0 failed their CRC" in summary
+    rmse = float(summary.split("RMSE ")[1].split(" ")[0])
+    rmse_outage = float(summary.split("m/s overall, ")[1].split(" ")[0])
+    # 2026-12-18: 0.14 m/s overall, 0.19 in the 30 s GNSS outage (shipped model, demo drive v4)
+    assert rmse < 1.0 and rmse_outage < 1.0, summary
+    # the drive's wheel line (k = 0.55) is learned while GNSS is there and measures in the outage,
+    # where the status frames say the filter is aided by a speed from the IMU, not dead reckoning
+    wl = lines[-1]
+    assert wl.startswith("Wheel-rotation line") and "learned with GNSS" in wl, wl
+    assert abs(float(wl.split("k = ")[2].split(" ")[0]) - 0.55) <= 0.01, wl
+    assert int(wl.split("GNSS, ")[1].split(" ")[0]) >= 3, wl
+    in_outage = [ln.split() for ln in rows if 78.0 <= float(ln.split()[0]) < 105.0]  # (GNSS times out first)
+    assert in_outage and all(r[-1] == "pseudo_odo" for r in in_outage), in_outage
     # the generated drive was cached: a second run reuses it
     assert any((tmp_path / "cache" / "odonetd").glob("demo-*/demo.orec"))
 

@@ -145,6 +145,54 @@ def test_gauss_markov_bias_has_the_configured_sigma_and_correlation_time():
     np.testing.assert_allclose(res.imu.omega_ib_b - res.imu.omega_ib_b_true, b, atol=1e-15)
 
 
+def test_wheel_line_is_a_line_at_k_v_and_2_k_v_on_every_axis():
+    """A steady 10 m/s: the measured minus the true samples carry sinusoids at k v and 2 k v with
+    the amplitudes of ``with_wheel_line`` (second harmonic 0.7 of the first); nothing at rest."""
+    from odonetd.sim.imu import apply_errors
+
+    rate, k = 50.0, 0.55
+    t = np.arange(1000) / rate  # 20 s: 5.5 Hz and 11 Hz fall on FFT bins
+    err = ImuErrors().with_wheel_line(k)
+    zeros = np.zeros((t.size, 3))
+    omega, f, _, _ = apply_errors(t, zeros, zeros, err, np.random.default_rng(1), speed_mps=np.full(t.size, 10.0))
+    freq = np.fft.rfftfreq(t.size, 1.0 / rate)
+    for x, amp in ((f, err.wheel_line_accel_mps2), (omega, err.wheel_line_gyro_rad_s)):
+        a = 2.0 * np.abs(np.fft.rfft(x, axis=0)) / t.size  # sinusoid amplitude per bin
+        for h, rel in ((1, 1.0), (2, err.wheel_line_second_harmonic)):
+            j = int(np.argmin(np.abs(freq - h * k * 10.0)))
+            np.testing.assert_allclose(a[j], rel * np.asarray(amp), rtol=1e-6)
+        assert a.sum(axis=0).max() < 1.0001 * (1.0 + err.wheel_line_second_harmonic) * max(amp)  # nothing else
+    omega0, f0, _, _ = apply_errors(t, zeros, zeros, err, np.random.default_rng(1), speed_mps=np.zeros(t.size))
+    assert not omega0.any() and not f0.any()
+    with pytest.raises(ValueError, match="wheel_line_accel_mps2"):
+        ImuErrors(wheel_line_accel_mps2=(0.1, -0.1, 0.0))
+
+
+def test_high_passed_vibration_keeps_its_level_and_loses_its_velocity_random_walk():
+    """The road vibration as generated (Gauss-Markov, tau 0.05 s) integrates to a velocity random
+    walk of sigma sqrt(2 tau) per sqrt(s); through the 1 Hz high-pass the velocity it leaves over
+    30 s is a few cm/s, while the rms above the corner stays."""
+    from odonetd.sim.imu import apply_errors
+
+    rate, sigma, tau = 50.0, 0.15, 0.05
+    t = np.arange(0.0, 3000.0, 1.0 / rate)
+    zeros = np.zeros((t.size, 3))
+    v10 = np.full(t.size, 10.0)
+    out = {}
+    for hp in (0.0, 1.0):
+        err = ImuErrors(vibration_accel_rms_mps2=sigma, vibration_tau_s=tau, vibration_highpass_hz=hp)
+        _, f, _, _ = apply_errors(t, zeros, zeros, err, np.random.default_rng(4), speed_mps=v10)
+        dv = np.add.reduceat(f, np.arange(0, t.size, int(30 * rate)), axis=0) / rate  # velocity change per 30 s
+        out[hp] = (f.std(), dv.std())
+    (rms0, dv0), (rms1, dv1) = out[0.0], out[1.0]
+    assert 0.85 * sigma < rms0 < 1.15 * sigma
+    assert abs(dv0 - sigma * np.sqrt(2 * tau * 30.0)) < 0.2 * sigma * np.sqrt(2 * tau * 30.0)  # 0.26 m/s
+    assert rms1 > 0.7 * rms0 and dv1 < 0.1 * dv0 and dv1 < 0.03, (rms1, dv1)  # 0.133 and 0.013 m/s
+    with pytest.raises(ValueError, match="Nyquist"):
+        apply_errors(t[:100], zeros[:100], zeros[:100], ImuErrors(vibration_accel_rms_mps2=0.1, vibration_highpass_hz=30.0),
+                     np.random.default_rng(0), speed_mps=v10[:100])
+
+
 def test_faults_scale_quantisation_and_saturation():
     err = ImuErrors(
         gyro_scale=(0.01, 0.0, 0.0),
