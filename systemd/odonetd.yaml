@@ -478,8 +478,18 @@ speed:
   kalman_imu_bias_psd: 0.001
   # speed below this means standstill [m/s; range 0.0 .. 5.0]
   zero_velocity_mps: 0.1
-  # which speed the zero-velocity test uses [one of raw, filtered]
+  # which speed the zero-velocity test uses; raw_unless_filtered_moving: the raw speed, unless the
+  # filtered one is at or above zero_velocity_filtered_mps. 2026-12-18, the model of that day, ZV
+  # precision / recall (tools/evaluate.py speed): in-sample on the 7 drives, filtered 75.1 / 94.8
+  # % (wid_trial08 35.6 / 46.7: the filtered speed stays above 0.1 m/s through half of its stops),
+  # raw 68.3 / 99.5, raw_unless_filtered_moving 72.7 / 98.5 (wid_trial08 48.6 / 100); but on the
+  # WID drives unseen (leave-one-out models) filtered 76.0 / 98.4 and raw_unless_filtered_moving
+  # 72.4 / 98.2 %, their 60 s outages 8.97 against 9.53 m [one of raw, filtered,
+  # raw_unless_filtered_moving]
   zero_velocity_source: filtered
+  # raw_unless_filtered_moving: a filtered speed at or above this is moving [m/s; range 0.0 ..
+  # 5.0]
+  zero_velocity_filtered_mps: 0.3
   # std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white
   # noise; the paper's 0.3 is not what this model reaches on unseen drives: filtered RMSE 0.8 m/s,
   # correlated over 4-10 s, so a white-noise std of a few times that). Issue 6, 60 s outages,

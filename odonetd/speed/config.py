@@ -130,7 +130,18 @@ class SpeedConfig:
         0.001, lo=1e-8, hi=10.0, unit="m^2/s^5", doc="kalman_imu: random walk of (road slope * g + accel bias)"
     )
     zero_velocity_mps: float = param(0.1, lo=0.0, hi=5.0, unit="m/s", doc="speed below this means standstill")
-    zero_velocity_source: Literal["raw", "filtered"] = param("filtered", doc="which speed the zero-velocity test uses")
+    zero_velocity_source: Literal["raw", "filtered", "raw_unless_filtered_moving"] = param(
+        "filtered",
+        doc="which speed the zero-velocity test uses; raw_unless_filtered_moving: the raw speed, unless the filtered "
+        "one is at or above zero_velocity_filtered_mps. 2026-12-18, the model of that day, ZV precision / recall "
+        "(tools/evaluate.py speed): in-sample on the 7 drives, filtered 75.1 / 94.8 % (wid_trial08 35.6 / 46.7: the "
+        "filtered speed stays above 0.1 m/s through half of its stops), raw 68.3 / 99.5, raw_unless_filtered_moving "
+        "72.7 / 98.5 (wid_trial08 48.6 / 100); but on the WID drives unseen (leave-one-out models) filtered 76.0 / "
+        "98.4 and raw_unless_filtered_moving 72.4 / 98.2 %, their 60 s outages 8.97 against 9.53 m",
+    )
+    zero_velocity_filtered_mps: float = param(
+        0.3, lo=0.0, hi=5.0, unit="m/s", doc="raw_unless_filtered_moving: a filtered speed at or above this is moving"
+    )
     pseudo_odo_sd_mps: float = param(
         2.0, lo=0.01, hi=100.0, unit="m/s",
         doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise; the "

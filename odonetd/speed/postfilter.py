@@ -202,3 +202,17 @@ class ZeroVelocityDetector:
 
     def __call__(self, speed_mps: float) -> bool:
         return bool(speed_mps < self.threshold_mps) and not math.isnan(speed_mps)
+
+
+def zero_velocity_flag(raw_mps, filtered_mps, source: str, threshold_mps: float, filtered_moving_mps: float):
+    """The standstill flag the daemon raises (``speed.zero_velocity_source``): the speed that ``source``
+    names below ``threshold_mps``; with ``raw_unless_filtered_moving`` the raw speed, unless the filtered
+    one is at or above ``filtered_moving_mps``. Floats or numpy arrays (the offline evaluation's series);
+    nan is never standstill."""
+    if source == "filtered":
+        return filtered_mps < threshold_mps
+    if source == "raw":
+        return raw_mps < threshold_mps
+    if source == "raw_unless_filtered_moving":
+        return (raw_mps < threshold_mps) & (filtered_mps < filtered_moving_mps)
+    raise ValueError(f"speed.zero_velocity_source {source!r}: must be raw, filtered or raw_unless_filtered_moving")

@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from odonetd.speed.config import SpeedConfig
-from odonetd.speed.postfilter import ZeroVelocityDetector, make_postfilter
+from odonetd.speed.postfilter import make_postfilter, zero_velocity_flag
 from odonetd.speed.window import RingWindow
 
 
@@ -53,11 +53,9 @@ class PseudoOdometer:
         self.cfg = cfg
         self.window = RingWindow(cfg.model.window, len(cfg.model.channels))
         self.filter = make_postfilter(cfg)
-        self.zero = ZeroVelocityDetector(cfg.zero_velocity_mps)
         self.counters = PseudoOdoCounters()
         self._last_t = -math.inf
         self._max_gap = max(cfg.max_gap_s, 1.5 / cfg.model.sample_rate_hz)
-        self._use_raw_for_zero = cfg.zero_velocity_source == "raw"
         self._measure_raw = cfg.pseudo_odo_input == "raw"
 
     def reset(self) -> None:
@@ -83,7 +81,8 @@ class PseudoOdometer:
             return None
         raw = self.model.predict(self.window.view())
         filtered = self.filter.step(raw, float(f_v[0]))
-        zv = self.zero(raw if self._use_raw_for_zero else filtered)
+        cfg = self.cfg
+        zv = bool(zero_velocity_flag(raw, filtered, cfg.zero_velocity_source, cfg.zero_velocity_mps, cfg.zero_velocity_filtered_mps))
         c.outputs += 1
         return PseudoOdoOutput(
             t_s=float(t_s),

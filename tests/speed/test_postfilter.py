@@ -18,6 +18,7 @@ from odonetd.speed.postfilter import (
     fir_response,
     make_postfilter,
     response_edges,
+    zero_velocity_flag,
 )
 
 RATE = 50.0
@@ -90,3 +91,20 @@ def test_factory_and_clamp(kind):
 def test_zero_velocity_threshold():
     zv = ZeroVelocityDetector(0.1)
     assert zv(0.0) and zv(0.099) and not zv(0.1) and not zv(3.0) and not zv(float("nan"))
+
+
+def test_zero_velocity_flag_from_each_source():
+    """The three ways the daemon raises standstill (speed.zero_velocity_source), on series as the
+    offline evaluation calls it and on floats as the daemon does per sample; nan is never standstill."""
+    raw = np.array([0.0, 0.0, 0.05, 0.5, np.nan, 0.0])
+    filt = np.array([0.05, 0.2, 0.4, 0.05, 0.0, np.nan])
+    flags = {src: list(zero_velocity_flag(raw, filt, src, 0.1, 0.3)) for src in ("filtered", "raw", "raw_unless_filtered_moving")}
+    assert flags["filtered"] == [True, False, False, True, True, False]
+    assert flags["raw"] == [True, True, True, False, False, True]
+    # the network says zero, and the filtered speed (which follows the IMU) is not yet moving
+    assert flags["raw_unless_filtered_moving"] == [True, True, False, False, False, False]
+    one = zero_velocity_flag(0.0, 0.2, "raw_unless_filtered_moving", 0.1, 0.3)
+    assert isinstance(one, bool) and one
+    assert zero_velocity_flag(0.0, 0.3, "raw_unless_filtered_moving", 0.1, 0.3) is False
+    with pytest.raises(ValueError, match="zero_velocity_source 'fast'"):
+        zero_velocity_flag(0.0, 0.0, "fast", 0.1, 0.3)

@@ -14,7 +14,7 @@ from odonetd.speed import metrics
 from odonetd.speed.config import SpeedConfig
 from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
 from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
-from odonetd.speed.postfilter import ZeroVelocityDetector, filter_series, make_postfilter
+from odonetd.speed.postfilter import ZeroVelocityDetector, filter_series, make_postfilter, zero_velocity_flag
 
 from . import export
 from .train import Segment, TrainConfig, TrainResult, _Pool, predict_pool, save_loss_curve, train
@@ -100,9 +100,10 @@ def torch_predictor(model):
     return f
 
 
-def zero_flags(s: Scored, filt: str, zv_from: str, threshold: float = 0.1) -> np.ndarray:
-    """The standstill flag as the daemon raises it: from the raw speed or from the ``filt`` output."""
-    return s.raw < threshold if zv_from == "raw" else s.zero[filt]
+def zero_flags(s: Scored, filt: str, zv_from: str, speed_cfg: SpeedConfig = SpeedConfig()) -> np.ndarray:
+    """The standstill flag as the daemon raises it (:func:`odonetd.speed.postfilter.zero_velocity_flag`),
+    with the ``filt`` output as the filtered speed and ``zv_from`` as the source."""
+    return zero_velocity_flag(s.raw, s.filtered[filt], zv_from, speed_cfg.zero_velocity_mps, speed_cfg.zero_velocity_filtered_mps)
 
 
 def report(s: Scored, filt: str, zv_from: str, truth: str = "ref") -> dict:
