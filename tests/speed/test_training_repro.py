@@ -21,10 +21,6 @@ from odonet import pipeline
 from odonet.net import ArchSpec
 from odonet.train import Segment, TrainConfig, train
 
-# TrainConfig options newer than the committed card, with the value its training ran with (off)
-CARD_PREDATES = {"ema_decay": 0.0}
-
-
 def test_same_seed_same_model(car2_clean):
     cfg = dataclasses.replace(TrainConfig(), epochs=2, arch=ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8)))
     seg = [Segment(car2_clean, car2_clean.window_ends(stride=3))]
@@ -48,8 +44,7 @@ def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_
         got = cds[d["name"]].compensation.describe()
         assert got == d["compensation"], f"{d['name']}: the mounting/bias estimate changed since training: {got} != {d['compensation']}"
     cfg = pipeline.DEFAULT_TRAIN
-    recorded = {**CARD_PREDATES, **card["training"]["config"]}
-    assert cfg.to_dict() == recorded, "the training recipe changed since the committed model"
+    assert cfg.to_dict() == card["training"]["config"], "the training recipe changed since the committed model"
     res = train(pipeline.segments(cds, names, length=cfg.arch.window), None, cfg, log=lambda *a: None)
     assert abs(res.best_val_rmse - card["validation"]["rmse_mps"]) <= tol
     assert np.isfinite(res.best_val_rmse)

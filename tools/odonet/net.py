@@ -5,7 +5,7 @@ samples = 1 s by default), compensated gyro (rad/s) and specific force (m/s^2) i
 Inside the graph: fixed per-channel scaling (no statistics learned from data, so the card's units
 are the whole contract), transpose to ``(N, 6, T)``, four Conv1d (+ BatchNorm) + ReLU layers each
 followed by a max-pool of 2 (T = 50: 50 -> 25 -> 12 -> 6 -> 3),
-flatten, dropout 0.5 -> FC -> ReLU -> dropout 0.5 -> FC -> ReLU -> FC -> ReLU = speed / 30.
+flatten, dropout 0.2 -> FC -> ReLU -> dropout 0.2 -> FC -> ReLU -> FC -> ReLU = speed / 30.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ class ArchSpec:
     kernels: tuple[int, ...] = (5, 5, 3, 3)
     pools: tuple[int, ...] = (2, 2, 2, 2)
     fc_units: tuple[int, ...] = (64, 32)
-    dropout: float = 0.5
+    dropout: float = 0.2  # 0.5 (the paper's) until 2026-12-18: it shrank the fit towards the mean speed (models/README.md)
     batchnorm: bool = True  # after each convolution (folded into it in the exported graph)
     window: int = WINDOW_SAMPLES
     channels: int = 6
