@@ -36,7 +36,7 @@ def test_demo_runs_the_pipeline_and_ends_by_itself(tmp_path, shipped_model):
     assert " 0 failed their CRC" in summary
     rmse = float(summary.split("RMSE ")[1].split(" ")[0])
     rmse_outage = float(summary.split("m/s overall, ")[1].split(" ")[0])
-    # 2026-12-18, demo drive v4: 0.11 m/s overall, 0.09 in the 30 s GNSS outage (the dropout 0.5 model: 0.14 / 0.19)
+    # 2026-12-18, demo drive v4: 0.11 m/s overall, 0.08 in the 30 s GNSS outage (the dropout 0.5 model: 0.14 / 0.19)
     assert rmse < 1.0 and rmse_outage < 1.0, summary
     # the drive's wheel line (k = 0.55) is learned while GNSS is there and measures in the outage,
     # where the status frames say the filter is aided by a speed from the IMU, not dead reckoning
