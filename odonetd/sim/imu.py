@@ -36,7 +36,7 @@ vibration has no speed cue but its level, which a network trained on real drives
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -137,8 +137,6 @@ class ImuErrors:
     def with_wheel_line(self, k_hz_per_mps: float = 0.55) -> "ImuErrors":
         """These errors plus a wheel line of the real drives' order (module docstring): per axis
         (x, y, z) 0.06 / 0.08 / 0.06 m/s^2 and 4 / 2 / 1.5 mrad/s at 10 m/s."""
-        from dataclasses import replace
-
         return replace(self, wheel_line_k_hz_per_mps=k_hz_per_mps, wheel_line_accel_mps2=(0.06, 0.08, 0.06),
                        wheel_line_gyro_rad_s=(0.004, 0.002, 0.0015))
 
@@ -232,6 +230,11 @@ def _gauss_markov(rng: np.random.Generator, n: int, dt: float, sigma: float, tau
     return out
 
 
+def _speed_scale(speed_mps: Array) -> Array:
+    """(N, 1) gain of the road vibration and the wheel line: the speed / 10 m/s, capped at 1.5, 0 at rest."""
+    return np.clip(np.asarray(speed_mps, dtype=float) / 10.0, 0.0, 1.5)[:, None]
+
+
 def high_pass(x: Array, dt: float, corner_hz: float) -> Array:
     """(N, k) ``x`` through a 2nd-order Butterworth high-pass (bilinear transform with the corner
     pre-warped; zero initial state), column by column."""
@@ -256,7 +259,7 @@ def wheel_line(t: Array, speed_mps: Array, err: ImuErrors, rng: np.random.Genera
     v = np.clip(speed_mps, 0.0, None)
     dphi = np.concatenate([[0.0], 0.5 * (v[1:] + v[:-1]) * np.diff(t)])
     phi = 2.0 * np.pi * err.wheel_line_k_hz_per_mps * np.cumsum(dphi)
-    scale = np.clip(v / 10.0, 0.0, 1.5)[:, None]
+    scale = _speed_scale(v)
     p = rng.uniform(0.0, 2.0 * np.pi, (2, 2, 3))  # (accel/gyro, harmonic, axis)
     h = err.wheel_line_second_harmonic
     out = []
@@ -285,7 +288,7 @@ def apply_errors(
     omega = (1.0 + np.asarray(err.gyro_scale))[None, :] * omega_true + bg + wg
     f = (1.0 + np.asarray(err.accel_scale))[None, :] * f_true + ba + wa
     if speed_mps is not None and (err.vibration_accel_rms_mps2 > 0 or err.vibration_gyro_rms_rad_s > 0):
-        scale = np.clip(np.asarray(speed_mps, dtype=float) / 10.0, 0.0, 1.5)[:, None]
+        scale = _speed_scale(speed_mps)
         vib_f = scale * _gauss_markov(rng, n, dt, err.vibration_accel_rms_mps2, err.vibration_tau_s)
         vib_w = scale * _gauss_markov(rng, n, dt, err.vibration_gyro_rms_rad_s, err.vibration_tau_s)
         if err.vibration_highpass_hz > 0.0:

@@ -19,7 +19,6 @@ All filters are causal and take one sample per call; outputs are clamped to >= 0
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
@@ -194,19 +193,9 @@ def filter_series(flt, speed_raw: np.ndarray, f_forward: np.ndarray | None = Non
     return out
 
 
-class ZeroVelocityDetector:
-    """Standstill when the speed is below ``threshold_mps`` (paper: 0.1 m/s)."""
-
-    def __init__(self, threshold_mps: float) -> None:
-        self.threshold_mps = threshold_mps
-
-    def __call__(self, speed_mps: float) -> bool:
-        return bool(speed_mps < self.threshold_mps) and not math.isnan(speed_mps)
-
-
 def zero_velocity_flag(raw_mps, filtered_mps, source: str, threshold_mps: float, filtered_moving_mps: float):
-    """The standstill flag the daemon raises (``speed.zero_velocity_source``): the speed that ``source``
-    names below ``threshold_mps``; with ``raw_unless_filtered_moving`` the raw speed, unless the filtered
+    """The standstill flag the daemon raises (``speed.zero_velocity_source``; paper sec. III.C: speed
+    below 0.1 m/s): the speed that ``source`` names below ``threshold_mps``; with ``raw_unless_filtered_moving`` the raw speed, unless the filtered
     one is at or above ``filtered_moving_mps``. Floats or numpy arrays (the offline evaluation's series);
     nan is never standstill."""
     if source == "filtered":

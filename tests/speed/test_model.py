@@ -105,11 +105,12 @@ def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, c
     cfg = SpeedConfig()
     po = PseudoOdometer(m, cfg)
     lo, hi, L = 2000, 3000, cfg.model.window
-    outs = []
-    for i in range(lo, hi):
-        o = po.push(float(cd.t_s[i]), cd.x[i, :3], cd.x[i, 3:])
-        if o is not None:
-            outs.append(o)
+
+    def stream(po: PseudoOdometer) -> list:
+        outs = (po.push(float(cd.t_s[i]), cd.x[i, :3], cd.x[i, 3:]) for i in range(lo, hi))
+        return [o for o in outs if o is not None]
+
+    outs = stream(po)
     assert len(outs) == hi - lo - (L - 1) and po.counters.outputs == len(outs)
     ends = np.arange(lo + L - 1, hi)
     raw = m.predict_batch(windows_at(cd.x, ends))
@@ -121,7 +122,7 @@ def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, c
     assert cfg.zero_velocity_source == "filtered"  # the default
     assert [o.zero_velocity for o in outs] == list(filt < cfg.zero_velocity_mps)
     both = PseudoOdometer(m, dataclasses.replace(cfg, zero_velocity_source="raw_unless_filtered_moving"))
-    flags = [o.zero_velocity for o in (both.push(float(cd.t_s[i]), cd.x[i, :3], cd.x[i, 3:]) for i in range(lo, hi)) if o is not None]
+    flags = [o.zero_velocity for o in stream(both)]
     assert flags == list((raw < cfg.zero_velocity_mps) & (filt < cfg.zero_velocity_filtered_mps))
 
 

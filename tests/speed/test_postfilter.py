@@ -12,7 +12,6 @@ from odonetd.speed.postfilter import (
     FirFilter,
     KalmanImuSpeed,
     KalmanSpeed,
-    ZeroVelocityDetector,
     design_fir_lowpass,
     filter_series,
     fir_response,
@@ -89,7 +88,9 @@ def test_factory_and_clamp(kind):
 
 
 def test_zero_velocity_threshold():
-    zv = ZeroVelocityDetector(0.1)
+    def zv(v):
+        return zero_velocity_flag(v, v, "filtered", 0.1, 0.3)
+
     assert zv(0.0) and zv(0.099) and not zv(0.1) and not zv(3.0) and not zv(float("nan"))
 
 

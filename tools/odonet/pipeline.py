@@ -14,7 +14,7 @@ from odonetd.speed import metrics
 from odonetd.speed.config import SpeedConfig
 from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
 from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
-from odonetd.speed.postfilter import ZeroVelocityDetector, filter_series, make_postfilter, zero_velocity_flag
+from odonetd.speed.postfilter import filter_series, make_postfilter, zero_velocity_flag
 
 from . import export
 from .train import Segment, TrainConfig, TrainResult, _Pool, predict_pool, save_loss_curve, train
@@ -79,10 +79,9 @@ def predict_drive(predict, cd: CleanedDrive, t_range: tuple[float, float] | None
     raw = predict(windows_at(cd.x, ends))
     fx = cd.x[ends, 3].astype(float)
     filt, zero = {}, {}
-    zv = ZeroVelocityDetector(speed_cfg.zero_velocity_mps)
     for k in FILTERS:
         filt[k] = filter_series(make_postfilter(dataclasses.replace(speed_cfg, postfilter=k)), raw, fx)
-        zero[k] = np.array([zv(v) for v in filt[k]])
+        zero[k] = zero_velocity_flag(raw, filt[k], "filtered", speed_cfg.zero_velocity_mps, speed_cfg.zero_velocity_filtered_mps)
     return Scored(cd.name, cd.t_s[ends], raw, filt, zero, cd.speed_ref_raw[ends], cd.speed_label[ends], fx)
 
 
