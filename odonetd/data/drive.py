@@ -5,6 +5,14 @@ The folder holds ``imu.csv`` (t,gx,gy,gz,ax,ay,az: s, rad/s, m/s^2, sensor axes)
 2 float, 5 single; unpublished columns are ``nan``), ``speed_ref.csv`` (t,speed) and ``meta.yaml``.
 :func:`load_drive` reads and validates it; anything wrong is a :class:`DriveError` naming the
 file, the column or row, and the value.
+
+Timestamps are read the way a logger's reader reads them (published logs, KITTI's among them,
+repeat blocks of samples with earlier stamps and have gaps): a row whose time is not later than
+the last row kept is dropped and counted, and the IMU's gaps are listed in the drive's
+:class:`LoadReport`. A gap up to :data:`BRIDGE_MAX_S` is bridged by the 50 Hz resampler's kernel;
+a longer one cuts the 50 Hz series (no sample there, so no network window spans it, and a
+recording made of the drive has no IMU frames there, which the daemon bridges as it bridges a
+UART dropout).
 """
 
 from __future__ import annotations
@@ -25,8 +33,46 @@ FIX_RTK_FLOAT = 2
 FIX_SINGLE = 5
 
 
+# Gaps up to this long are bridged by odonetd.speed.cleaning.resample (its max_gap_s: an output
+# instant within 0.05 s of an input sample is interpolated), longer ones cut the 50 Hz series.
+BRIDGE_MAX_S = 0.1
+# An IMU interval counts as a gap when it is longer than this many nominal sample periods.
+GAP_PERIODS = 1.5
+
+
 class DriveError(ValueError):
     """A drive folder is not usable; the message names the file and what is wrong."""
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    """What reading a drive folder dropped and what it found missing (module doc: the rule)."""
+
+    dropped_rows: dict[str, int]  # file name -> rows dropped for a time not later than the last kept
+    imu_gaps: tuple[tuple[float, float], ...]  # (time of the last sample before, length s), longer than GAP_PERIODS periods
+    imu_period_s: float
+    meta_note: str = ""  # how meta.yaml was read where it is not valid YAML
+
+    @property
+    def bridged(self) -> int:
+        """IMU gaps the resampler bridges (up to :data:`BRIDGE_MAX_S`)."""
+        return sum(1 for _, g in self.imu_gaps if g <= BRIDGE_MAX_S)
+
+    @property
+    def cuts(self) -> int:
+        """IMU gaps longer than :data:`BRIDGE_MAX_S`: the 50 Hz series has no samples there."""
+        return len(self.imu_gaps) - self.bridged
+
+    @property
+    def longest_gap_s(self) -> float:
+        return max((g for _, g in self.imu_gaps), default=0.0)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"dropped_rows": dict(self.dropped_rows), "imu_gaps": len(self.imu_gaps), "bridged": self.bridged,
+                "cut": self.cuts, "longest_gap_s": round(self.longest_gap_s, 3),
+                **({"meta": self.meta_note} if self.meta_note else {}),
+                "rule": f"rows not later than the last kept dropped; IMU gaps <= {BRIDGE_MAX_S} s bridged, "
+                        "longer ones cut the 50 Hz series"}
 
 
 @dataclass(frozen=True)
@@ -74,6 +120,7 @@ class Drive:
     gnss: GnssSeries
     speed_ref: SpeedSeries
     meta: dict[str, Any] = field(default_factory=dict)
+    report: LoadReport | None = None
 
     @property
     def t_span_s(self) -> tuple[float, float]:
@@ -81,7 +128,8 @@ class Drive:
         return max(self.imu.t_s[0], self.gnss.t_s[0]), min(self.imu.t_s[-1], self.gnss.t_s[-1])
 
 
-def _read_csv(path: Path, columns: tuple[str, ...]) -> np.ndarray:
+def _read_csv(path: Path, columns: tuple[str, ...]) -> tuple[np.ndarray, int]:
+    """The rows of ``path`` with strictly increasing times, and how many rows were dropped for it."""
     if not path.is_file():
         raise DriveError(f"{path}: missing file (a drive folder needs {', '.join(columns)} in it)")
     with path.open() as fh:
@@ -101,11 +149,50 @@ def _read_csv(path: Path, columns: tuple[str, ...]) -> np.ndarray:
     if not np.all(np.isfinite(t)):
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
         raise DriveError(f"{path}: column 't' row {bad + 2} is {t[bad]!r}, not a finite time")
-    back = np.flatnonzero(np.diff(t) <= 0)
-    if back.size:
-        i = int(back[0]) + 1
-        raise DriveError(f"{path}: column 't' goes backwards or repeats at row {i + 2} ({t[i - 1]!r} -> {t[i]!r})")
-    return data
+    keep = increasing_mask(t)
+    if keep.sum() < 2:
+        raise DriveError(f"{path}: column 't' has {int(keep.sum())} increasing times, need at least 2")
+    return data[keep], int((~keep).sum())
+
+
+def increasing_mask(t_s: np.ndarray) -> np.ndarray:
+    """True for each time later than every time before it (the rows a logger's reader keeps)."""
+    t_s = np.asarray(t_s, dtype=float)
+    prev_max = np.maximum.accumulate(np.concatenate([[-np.inf], t_s[:-1]]))
+    return t_s > prev_max
+
+
+def imu_gaps(t_s: np.ndarray) -> tuple[tuple[tuple[float, float], ...], float]:
+    """The gaps of strictly increasing IMU times ``t_s``: ``((t_before, length), ...), period``."""
+    dt = np.diff(t_s)
+    period = float(np.median(dt))
+    idx = np.flatnonzero(dt > GAP_PERIODS * period)
+    return tuple((float(t_s[i]), float(dt[i])) for i in idx), period
+
+
+def _read_meta(path: Path) -> tuple[dict[str, Any], str]:
+    """meta.yaml as a mapping, and a note where it had to be read line by line.
+
+    Published meta files hold free text with colons in plain scalars, which YAML refuses; such a
+    file is read as ``key: text`` lines (top-level keys only), which is what its author meant.
+    """
+    if not path.is_file():
+        return {}, ""
+    text = path.read_text()
+    try:
+        loaded = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        meta = {}
+        for line in text.splitlines():
+            if line and not line[0].isspace() and not line.startswith("#") and ": " in line:
+                key, value = line.split(": ", 1)
+                meta[key.strip()] = value.strip()
+        return meta, f"not valid YAML{where}; read as 'key: text' lines ({len(meta)} keys)"
+    if loaded is not None and not isinstance(loaded, dict):
+        raise DriveError(f"{path}: is not a mapping")
+    return loaded or {}, ""
 
 
 def load_drive(path: str | Path) -> Drive:
@@ -113,20 +200,17 @@ def load_drive(path: str | Path) -> Drive:
     path = Path(path)
     if not path.is_dir():
         raise DriveError(f"{path}: not a drive folder (no such directory)")
-    imu = _read_csv(path / "imu.csv", IMU_COLUMNS)
-    gnss = _read_csv(path / "gnss.csv", GNSS_COLUMNS)
-    spd = _read_csv(path / "speed_ref.csv", SPEED_COLUMNS)
+    imu, imu_dropped = _read_csv(path / "imu.csv", IMU_COLUMNS)
+    gnss, gnss_dropped = _read_csv(path / "gnss.csv", GNSS_COLUMNS)
+    spd, spd_dropped = _read_csv(path / "speed_ref.csv", SPEED_COLUMNS)
+    gaps, period = imu_gaps(imu[:, 0])
+    meta, meta_note = _read_meta(path / "meta.yaml")
+    report = LoadReport(dropped_rows={"imu.csv": imu_dropped, "gnss.csv": gnss_dropped, "speed_ref.csv": spd_dropped},
+                        imu_gaps=gaps, imu_period_s=period, meta_note=meta_note)
     for name, col in (("gx", 1), ("gy", 2), ("gz", 3), ("ax", 4), ("ay", 5), ("az", 6)):
         bad = np.flatnonzero(~np.isfinite(imu[:, col]))
         if bad.size:
             raise DriveError(f"{path / 'imu.csv'}: column '{name}' row {int(bad[0]) + 2} is not finite")
-    meta_path = path / "meta.yaml"
-    meta: dict[str, Any] = {}
-    if meta_path.is_file():
-        loaded = yaml.safe_load(meta_path.read_text())
-        if loaded is not None and not isinstance(loaded, dict):
-            raise DriveError(f"{meta_path}: is not a mapping")
-        meta = loaded or {}
     drive = Drive(
         name=path.name,
         path=path,
@@ -142,6 +226,7 @@ def load_drive(path: str | Path) -> Drive:
         ),
         speed_ref=SpeedSeries(t_s=spd[:, 0], speed_mps=spd[:, 1]),
         meta=meta,
+        report=report,
     )
     t0, t1 = drive.t_span_s
     if t1 - t0 < 1.0:
