@@ -5,6 +5,7 @@
     odonetd replay LOG [--realtime] [--config FILE] [--out FILE.log | --interface virtual ...] [--labels DIR]
     odonetd check-config FILE             # prints OK, or the one-line error and exits 1
     odonetd status [--metrics FILE]       # the running daemon's health (its metrics file)
+    odonetd --version                     # version and the sha256 of the model it would load
 
 Exit codes: 0 success, 1 refused input (config, model, recording), 2 usage, 130 interrupted.
 """
@@ -22,11 +23,12 @@ from odonetd.params import ConfigError
 
 
 def _setup_logging(level: str) -> None:
-    logging.basicConfig(
-        level=getattr(logging, level.upper(), logging.INFO),
-        format="%(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    from odonetd.io.journal import make_formatter
+
+    handler = logging.StreamHandler(sys.stderr)
+    # under systemd every line carries its priority (<N> prefix) for the journal
+    handler.setFormatter(make_formatter("%(levelname)s %(name)s: %(message)s", sys.stderr))
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO), handlers=[handler])
 
 
 def _load(path: str | None) -> Config:
@@ -127,8 +129,24 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.split())
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the package version and the sha256 of the model it would load, exit 0."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, default: object = argparse.SUPPRESS,
+                 help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: object,
+                 option_string: str | None = None) -> None:
+        from odonetd.about import version_text
+
+        print(version_text())
+        parser.exit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="odonetd", description="Virtual wheel speed from IMU + GNSS onto CAN.")
+    ap.add_argument("--version", action=_VersionAction, help="print the version and the model's sha256, and exit")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("demo", help="replay a simulated drive through the real pipeline onto a virtual CAN bus")

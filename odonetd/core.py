@@ -61,6 +61,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import asdict, dataclass, field, replace
+from importlib import resources
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -134,7 +135,8 @@ def load_model(cfg: Config, config_dir: Path | None = None):
     """Load and verify the OdoNet model named by ``cfg.speed.model`` (ModelError / ConfigError).
 
     Relative paths are tried next to the config file, then in the source tree (the repository
-    root of an editable install). The files must not be writable by other users.
+    root of an editable install), then in the installed package (the model a wheel ships as
+    ``odonetd/models/``), then in the working folder. The files must not be writable by other users.
     """
     from odonetd.speed.model import OdoNetModel
 
@@ -155,6 +157,7 @@ def resolve_path(path: Path, config_dir: Path | None = None) -> Path:
     if config_dir is not None:
         candidates.append(Path(config_dir) / path)
     candidates.append(Path(__file__).resolve().parents[1] / path)
+    candidates.append(Path(str(resources.files("odonetd"))) / path)  # a wheel's models/ (setup.py)
     candidates.append(Path.cwd() / path)
     for c in candidates:
         if c.exists():
@@ -221,8 +224,13 @@ class ProcessingCore:
         health: Health | None = None,
         on_sample: Callable[[CoreSample], None] | None = None,
         labels: LabelSink | None = None,
+        on_error: Callable[[str, Exception], None] | None = None,
     ) -> None:
+        """``on_error(source, exc)``: where an exception raised while processing one message of
+        a chunk goes (the daemon counts and logs it); the rest of the chunk is processed and the
+        outputs already made are returned. None: it propagates (replay, evaluation, tests)."""
         self.cfg = cfg
+        self.on_error = on_error
         self.model = model
         self.health = health if health is not None else Health(log)
         self.on_sample = on_sample
@@ -316,39 +324,53 @@ class ProcessingCore:
         out: list[Output] = []
         if source == "imu":
             for msg in self.imu_decoder.feed(data):
-                if isinstance(msg, ImuSample):
-                    out.extend(self.feed_imu_sample(msg, t_rx))
-                elif isinstance(msg, PpsSync):
-                    self._on_pps(msg, t_rx)
-                elif isinstance(msg, DeviceInfo):
-                    self._on_device_info(msg)
+                try:
+                    if isinstance(msg, ImuSample):
+                        out.extend(self.feed_imu_sample(msg, t_rx))
+                    elif isinstance(msg, PpsSync):
+                        self._on_pps(msg, t_rx)
+                    elif isinstance(msg, DeviceInfo):
+                        self._on_device_info(msg)
+                except Exception as exc:
+                    if self.on_error is None:
+                        raise
+                    self.on_error(source, exc)
         elif source == "gnss":
             self._c.last_gnss_rx = t_rx
             for raw in self.ubx.feed(data):
-                # Parse only what the core uses (NAV, ACK): pyubx2 takes milliseconds for an
-                # RXM-RAWX, which would delay the IMU samples queued behind it.
-                if raw[2] not in _UBX_PARSED_CLASSES:
-                    self.health.count("gnss.ubx_not_parsed")
-                    continue
                 try:
-                    msg = parse_frame(raw)
-                except UbxParseError:
-                    self.ubx.counters.parse_errors += 1
-                    continue
-                ident = getattr(msg, "identity", "")
-                if ident in ("ACK-ACK", "ACK-NAK"):
-                    self.health.count("gnss.cfg_ack" if ident == "ACK-ACK" else "gnss.cfg_nak")
-                    continue
-                if ident == "NAV-PVT":
-                    self._c.pvt_rx[msg.iTOW] = (t_rx, bool(msg.validTime and msg.fullyResolved))
-                    if len(self._c.pvt_rx) > 16:
-                        self._c.pvt_rx.pop(next(iter(self._c.pvt_rx)))
-                fix = self.fixes.push(msg)
-                if fix is not None:
-                    self.feed_fix(fix, t_rx)
+                    self._feed_ubx_frame(raw, t_rx)
+                except Exception as exc:
+                    if self.on_error is None:
+                        raise
+                    self.on_error(source, exc)
         else:
             raise ValueError(f"ProcessingCore.feed: unknown source {source!r}")
         return out
+
+    def _feed_ubx_frame(self, raw: bytes, t_rx: float) -> None:
+        """One framed UBX message of the receiver's stream."""
+        # Parse only what the core uses (NAV, ACK): pyubx2 takes milliseconds for an
+        # RXM-RAWX, which would delay the IMU samples queued behind it.
+        if raw[2] not in _UBX_PARSED_CLASSES:
+            self.health.count("gnss.ubx_not_parsed")
+            return
+        try:
+            msg = parse_frame(raw)
+        except UbxParseError:
+            self.ubx.counters.parse_errors += 1
+            return
+        ident = getattr(msg, "identity", "")
+        if ident in ("ACK-ACK", "ACK-NAK"):
+            self.health.count("gnss.cfg_ack" if ident == "ACK-ACK" else "gnss.cfg_nak")
+            return
+        if ident == "NAV-PVT":
+            self._c.pvt_rx[msg.iTOW] = (t_rx, bool(msg.validTime and msg.fullyResolved))
+            if len(self._c.pvt_rx) > 16:
+                self._c.pvt_rx.pop(next(iter(self._c.pvt_rx)))
+        fix = self.fixes.push(msg)
+        if fix is not None:
+            self.feed_fix(fix, t_rx)
 
     def _on_pps(self, msg: PpsSync, t_rx: float) -> None:
         self.time.on_pps(msg.t_pps_us, t_rx)
@@ -431,8 +453,10 @@ class ProcessingCore:
         """One decoded IMU sample (the seam where tests inject NaN or faults)."""
         cfg = self.cfg
         c = self._c
-        t, tstate = self.time.on_imu(msg.t_fw_us, t_rx)
+        t, tstate = self.time.on_imu(msg.t_fw_us, t_rx, msg.seq)
         self._time_events(t_rx)
+        if t is None:  # a wrong firmware timestamp, skipped (time.fw_time_backwards / fw_time_leaps)
+            return []
         if c.fault_until == math.inf:
             c.fault_until = t + cfg.core.fault_hold_s
         c.latency_s = self.time.rx_latency_s(t_rx)
@@ -634,6 +658,8 @@ class ProcessingCore:
         lc = self.imu_decoder.counters
         uc = self.ubx.counters
         n = sum(getattr(lc, k) for k in _IMU_ERRORS) + sum(getattr(uc, k) for k in _UBX_ERRORS)
+        tc = self.time.counters
+        n += tc["fw_time_backwards"] + tc["fw_time_leaps"]
         return (n + self.health.get("imu.non_finite") + self.health.get("imu.time_not_increasing")
                 + self.health.get("imu.stuck_axis") + self.health.get("gnss.fix_duplicate")
                 + self.health.get("gnss.fix_time_backwards"))
