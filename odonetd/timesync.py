@@ -45,8 +45,26 @@ a PPS jump (above), as before.
 
 Any re-basing of the mapping by more than ``max_step_s`` (entering a state, a jump) increments
 ``epoch``: the processing core then restarts the time-dependent parts (the navigation filter)
-from their persisted state. A firmware clock that goes backwards, or forward inconsistently with
-the receive clock by more than ``fw_jump_s``, is a firmware reset.
+from their persisted state.
+
+Firmware reset or host stall: the firmware's own frame sequence number and timestamps decide,
+the receive clock only where they cannot:
+
+- a host stall (the daemon not scheduled, a blocked loop, SIGSTOP) delivers the frames queued in
+  the serial driver in a burst: the receive clock jumps, the firmware time and the sequence
+  continue where they were (the firmware time advances less than the receive time). That is not
+  a reset: counted (``host_stalls``), the mapping and the filter go on. While a PPS_SYNC arrives
+  more than ``late_rx_s`` after its firmware time implies (a stall's burst), its receive time says
+  nothing about which GPS second it marks: it is paired through the fit (synced, holdover) or
+  dropped (``pps_late``); a NAV-PVT received late relative to the previous one is counted
+  (``pvt_late``), not taken for a receiver time jump;
+- a firmware reset restarts both: a timestamp that goes backwards with a sequence number that
+  went back as well (``(seq - last) mod 2^32 >= 2^31``) is one at once;
+- any other discontinuity (a timestamp backwards while the sequence continues, a timestamp ahead
+  of the receive clock by more than ``fw_jump_s``) is one wrong sample until ``reset_confirm``
+  consecutive samples agree with each other on the new timeline: until then each is skipped
+  (:meth:`TimeSync.on_imu` returns no time) and counted (``fw_time_backwards``,
+  ``fw_time_leaps``); confirmed, it is a reset (``fw_resets``) from that timeline.
 """
 
 from __future__ import annotations
@@ -93,6 +111,16 @@ class TimeSyncConfig:
         "fixes) until they keep one offset this long; then the mapping follows them",
     )
     fw_wrap_bits: int = param(64, lo=16, hi=64, doc="width of the firmware microsecond counter (wraps at 2^bits; the v1 link carries u64)")
+    reset_confirm: int = param(
+        3, lo=1, hi=500,
+        doc="consecutive IMU samples agreeing on a new firmware timeline (backwards, or ahead of the receive "
+        "clock) that make a firmware reset; fewer are skipped as wrong timestamps",
+    )
+    late_rx_s: float = param(
+        0.2, lo=0.01, hi=10.0, unit="s",
+        doc="a PPS_SYNC received this much later than its firmware time implies (a host stall's burst) is "
+        "paired through the fit, not by receive time",
+    )
 
 
 @dataclass(frozen=True)
@@ -116,7 +144,13 @@ class TimeSync:
             "pps": 0, "pps_paired": 0, "pps_unpaired": 0, "pps_outliers": 0, "pps_jumps": 0,
             "fw_resets": 0, "fw_wraps": 0, "gnss_time_jumps": 0, "fits_refused": 0,
             "gnss_label_rejected": 0, "gnss_label_jumps": 0,
+            "host_stalls": 0, "fw_time_backwards": 0, "fw_time_leaps": 0, "pps_late": 0, "pps_paired_by_fit": 0,
+            "pvt_late": 0,
         }
+        self._last_seq: int | None = None  # sequence number of the last accepted IMU sample
+        # a firmware timeline that disagrees with the accepted one: (fw_s, t_rx, samples agreeing)
+        self._cand: tuple[float, float, int] | None = None
+        self.max_stall_s = 0.0  # the longest host stall seen (receive time minus firmware time)
         self._label_jump: tuple[float, float] | None = None  # (offset s, t_rx of its first label)
         self._fw_last_raw: int | None = None
         self._fw_wraps = 0
@@ -151,28 +185,61 @@ class TimeSync:
         out, self.events = self.events, []
         return out
 
-    def _check_fw(self, fw_s: float, t_rx: float) -> float:
-        """Detect a firmware clock reset against the receive clock; returns the (maybe re-based) fw_s."""
-        if self._last_fw_s != -math.inf:
-            d_fw = fw_s - self._last_fw_s
-            d_rx = t_rx - self._last_rx
-            if d_fw < -1e-6 or abs(d_fw - d_rx) > self.cfg.fw_jump_s + max(0.0, d_rx) * 0.01:
-                # A wrap already accounted for leaves d_fw ~ d_rx; anything else is a reset.
-                self.counters["fw_resets"] += 1
-                self._lat.clear()
-                self._lat_min = math.inf
-                self._pairs.clear()
-                self._outliers.clear()
-                self._fit = None
-                self._pending_pps.clear()
-                self._offset_unsynced = None
-                old = self.state
-                self.state = COARSE if self._pvt else UNSYNCED
-                self._event("fw_reset", f"firmware clock {self._last_fw_s:.6f} s -> {fw_s:.6f} s "
-                            f"in {d_rx:.3f} s of receive time ({old} -> {self.state})")
+    def _check_fw(self, fw_s: float, t_rx: float, seq: int | None) -> float | None:
+        """Judge one IMU sample's firmware time against the last accepted one (module docstring:
+        host stall, reset, wrong sample). Returns fw_s when the sample is to be used, None when it
+        is skipped."""
+        if self._last_fw_s == -math.inf:
+            return self._accept_fw(fw_s, t_rx, seq)
+        cfg = self.cfg
+        d_fw = fw_s - self._last_fw_s
+        d_rx = t_rx - self._last_rx
+        tol = cfg.fw_jump_s + max(0.0, d_rx) * 0.01
+        seq_back = seq is not None and self._last_seq is not None and ((seq - self._last_seq) & 0xFFFFFFFF) >= 1 << 31
+        if d_fw > 0.0 and d_fw - d_rx <= tol:
+            # on the accepted timeline: in step with the receive clock, or behind it (delivered late)
+            self._cand = None
+            if d_rx - d_fw > tol:
+                self.counters["host_stalls"] += 1
+                self.max_stall_s = max(self.max_stall_s, d_rx - d_fw)
+            return self._accept_fw(fw_s, t_rx, seq)
+        if d_fw <= 0.0 and seq_back:
+            # the sequence restarted with the clock: the board rebooted
+            self._firmware_reset(fw_s, d_rx, "firmware clock and frame sequence restarted")
+            return self._accept_fw(fw_s, t_rx, seq)
+        cand = self._cand
+        if cand is not None and 0.0 < fw_s - cand[0] <= max(0.0, t_rx - cand[1]) + tol:
+            cand = (fw_s, t_rx, cand[2] + 1)
+        else:
+            cand = (fw_s, t_rx, 1)
+        self._cand = cand
+        if cand[2] >= cfg.reset_confirm:
+            self._cand = None
+            self._firmware_reset(fw_s, d_rx, f"a new firmware timeline confirmed by {cand[2]} samples")
+            return self._accept_fw(fw_s, t_rx, seq)
+        self.counters["fw_time_backwards" if d_fw <= 0.0 else "fw_time_leaps"] += 1
+        return None
+
+    def _accept_fw(self, fw_s: float, t_rx: float, seq: int | None) -> float:
         self._last_fw_s = fw_s
         self._last_rx = t_rx
+        if seq is not None:
+            self._last_seq = int(seq) & 0xFFFFFFFF
         return fw_s
+
+    def _firmware_reset(self, fw_s: float, d_rx: float, why: str) -> None:
+        self.counters["fw_resets"] += 1
+        self._lat.clear()
+        self._lat_min = math.inf
+        self._pairs.clear()
+        self._outliers.clear()
+        self._fit = None
+        self._pending_pps.clear()
+        self._offset_unsynced = None
+        old = self.state
+        self.state = COARSE if self._pvt else UNSYNCED
+        self._event("fw_reset", f"firmware clock {self._last_fw_s:.6f} s -> {fw_s:.6f} s "
+                    f"in {d_rx:.3f} s of receive time: {why} ({old} -> {self.state})")
 
     def _note_latency(self, fw_s: float, t_rx: float) -> None:
         lat = t_rx - fw_s
@@ -190,7 +257,13 @@ class TimeSync:
             return False
         if self._pvt:
             g_last, rx_last = self._pvt[-1]
-            if abs((gps_s - g_last) - (t_rx - rx_last)) > 0.5 + 0.01 * abs(t_rx - rx_last):
+            d_g, d_rx = gps_s - g_last, t_rx - rx_last
+            tol = 0.5 + 0.01 * abs(d_rx)
+            if 0.0 < d_g < d_rx - tol:
+                # the receiver's time went on, the host received it late (a stall): not a jump;
+                # the coarse mapping takes the earliest-received epochs (max of gps - rx) anyway
+                self.counters["pvt_late"] += 1
+            elif abs(d_g - d_rx) > tol:
                 self.counters["gnss_time_jumps"] += 1
                 self._pvt.clear()
                 if self.state == COARSE:
@@ -243,6 +316,18 @@ class TimeSync:
         self.counters["pps"] += 1
         fw_s = self._unwrap_peek(t_fw_us)
         self._last_pps_rx = t_rx
+        if self._lat and t_rx - fw_s - self._lat_min > self.cfg.late_rx_s:
+            # delivered late (a host stall's burst): its receive time does not tell its second
+            if self.state in GOOD_STATES and self._fit is not None:
+                est = self._eval_fit(fw_s)
+                second = float(round(est))
+                if abs(est - second) <= 0.45:
+                    self.counters["pps_paired"] += 1
+                    self.counters["pps_paired_by_fit"] += 1
+                    self._add_pair(fw_s, second)
+                    return
+            self.counters["pps_late"] += 1
+            return
         if self._pvt and abs(self._pvt[-1][1] - t_rx) <= self.cfg.max_pair_gap_s:
             self._pair(fw_s, t_rx)
         else:
@@ -337,9 +422,15 @@ class TimeSync:
         return g0 + slope * (fw_s - fw0)
 
     # -- mapping ---------------------------------------------------------------------------
-    def on_imu(self, t_fw_us: int, t_rx: float) -> tuple[float, str]:
-        """Map one IMU sample's firmware time; returns (navigation time s, time state)."""
-        fw_s = self._check_fw(self._unwrap(t_fw_us), t_rx)
+    def on_imu(self, t_fw_us: int, t_rx: float, seq: int | None = None) -> tuple[float | None, str]:
+        """Map one IMU sample's firmware time; returns (navigation time s, time state). The time is
+        None for a sample whose firmware time is skipped as wrong (module docstring); ``seq`` is
+        the frame's sequence number (None: judged by its timestamps alone)."""
+        wrap_state = (self._fw_last_raw, self._fw_wraps, self.counters["fw_wraps"])
+        fw_s = self._check_fw(self._unwrap(t_fw_us), t_rx, seq)
+        if fw_s is None:  # a skipped sample must not move the wrap count either
+            self._fw_last_raw, self._fw_wraps, self.counters["fw_wraps"] = wrap_state
+            return None, self.state
         self._note_latency(fw_s, t_rx)
         if self.state in GOOD_STATES:
             silent = t_rx - self._last_pps_rx

@@ -208,3 +208,111 @@ def test_pps_loss_holds_over_then_degrades():
     assert ts.state == COARSE
     run(ts, box.events(20.0, 25.0))
     assert ts.state == SYNCED
+
+
+def run_seq(ts: TimeSync, events, seq0: int = 1000):
+    """As :func:`run`, with the IMU link's frame sequence number (one counter for IMU_SAMPLE and
+    PPS_SYNC frames, in the order the firmware sent them) passed with every IMU sample."""
+    out = []
+    seq = seq0
+    for rx, kind, args in events:
+        if kind == "imu":
+            mapped, state = ts.on_imu(args[0], rx, seq)
+            out.append((GPS0 + args[1], mapped, state))
+        elif kind == "pps":
+            ts.on_pps(args[0], rx)
+        else:
+            ts.on_gnss_time(args[0], rx)
+        if kind in ("imu", "pps"):
+            seq += 1
+    return out
+
+
+def _stalled(events, t_stall: float, stall_s: float, rx_offset: float):
+    """The host stops reading at ``t_stall`` for ``stall_s``: everything sent meanwhile is received
+    in one burst when it runs again (in order, 0.1 ms apart), as a serial driver's queue delivers it."""
+    out, k = [], 0
+    t_end = rx_offset + t_stall + stall_s
+    for rx, kind, args in events:
+        if rx_offset + t_stall <= rx < t_end:
+            rx = t_end + 1e-4 * k
+            k += 1
+        out.append((max(rx, out[-1][0]) if out else rx, kind, args))
+    return out
+
+
+@pytest.mark.parametrize("with_seq", [True, False], ids=["seq", "timestamps-only"])
+@pytest.mark.parametrize("state_before", [SYNCED, COARSE])
+def test_a_host_stall_is_not_a_firmware_reset(with_seq, state_before):
+    """A 2 s host stall: the IMU samples, PPS_SYNC and NAV-PVT of those 2 s arrive in one burst.
+    The firmware time and sequence continue, so no reset, no new epoch, every sample mapped (the
+    old check took the burst's first sample for a reset: fw_resets 1 and a restart of the filter).
+    The PPS edges of the burst are paired through the fit, not by their late receive times."""
+    box = Box()
+    ts = TimeSync()
+    pps = state_before == SYNCED
+    feed = run_seq if with_seq else run
+    feed(ts, box.events(0.0, 10.0, pps=pps))
+    assert ts.state == state_before
+    ts.pop_events()
+    epoch = ts.epoch
+    out = feed(ts, _stalled(box.events(10.0, 20.0, pps=pps), 12.0, 2.0, box.rx_offset))
+    assert ts.counters["fw_resets"] == 0 and ts.counters["host_stalls"] == 1
+    assert 1.9 < ts.max_stall_s < 2.1
+    assert ts.epoch == epoch and not [e for e in ts.pop_events() if e.kind != "state"]
+    assert ts.counters["gnss_time_jumps"] == 0 and ts.counters["pps_jumps"] == 0
+    assert all(m is not None for _, m, _ in out) and len(out) == 500
+    assert ts.state == state_before
+    if pps:
+        assert ts.counters["pps_paired_by_fit"] >= 1 and ts.counters["pps_outliers"] == 0
+        assert max(abs(m - t) for t, m, _ in out) < 5e-6  # the firmware clock is right throughout
+    else:
+        assert ts.counters["pvt_late"] >= 1
+
+
+def test_one_late_backwards_timestamp_is_skipped_never_a_restart():
+    """One sample stamped 3 s in the past (sequence continuing), one 5 s in the future: each
+    skipped and counted, the mapping and epoch unchanged, the next samples mapped as before."""
+    box = Box()
+    ts = TimeSync()
+    run_seq(ts, box.events(0.0, 10.0))
+    ts.pop_events()
+    epoch = ts.epoch
+    ev = box.events(10.0, 14.0)
+    imu_idx = [i for i, e in enumerate(ev) if e[1] == "imu"]
+    for i, dt_s in ((imu_idx[20], -3.0), (imu_idx[120], +5.0)):
+        rx, kind, (fw, t) = ev[i]
+        ev[i] = (rx, kind, (fw + int(dt_s * 1e6), t))
+    out = run_seq(ts, ev)
+    assert ts.counters["fw_time_backwards"] == 1 and ts.counters["fw_time_leaps"] == 1
+    assert ts.counters["fw_resets"] == 0 and ts.epoch == epoch and not ts.pop_events()
+    assert sum(m is None for _, m, _ in out) == 2
+    assert max(abs(m - t) for t, m, _ in out if m is not None) < 5e-6
+
+
+def test_a_reboot_restarts_timestamps_and_sequence_and_is_a_reset_at_once():
+    """The board reboots: its clock and its frame counter restart. The first sample after it is
+    a reset (nothing skipped); the mapping re-syncs to PPS."""
+    box = Box()
+    ts = TimeSync()
+    run_seq(ts, box.events(0.0, 10.0), seq0=50_000)
+    box.fw0_us = 1000 - int(10.0 * 1e6)
+    out = run_seq(ts, box.events(10.0, 25.0), seq0=0)
+    assert ts.counters["fw_resets"] == 1 and ts.counters["fw_time_backwards"] == 0
+    assert all(m is not None for _, m, _ in out)
+    assert ts.state == SYNCED
+    late = [(t, m) for t, m, s in out if t > GPS0 + 15.0]
+    assert max(abs(m - t) for t, m in late) < 5e-6
+
+
+def test_a_lasting_backwards_step_with_the_sequence_going_on_is_confirmed_then_followed():
+    """The firmware re-bases its clock without rebooting (sequence continuing): skipped until
+    ``reset_confirm`` samples agree on the new timeline, then a reset from that timeline."""
+    box = Box()
+    ts = TimeSync(TimeSyncConfig(reset_confirm=5))
+    run_seq(ts, box.events(0.0, 10.0))
+    box.fw0_us -= 4_000_000
+    out = run_seq(ts, box.events(10.0, 25.0), seq0=2000)
+    assert ts.counters["fw_resets"] == 1 and ts.counters["fw_time_backwards"] == 4
+    assert sum(m is None for _, m, _ in out) == 4
+    assert ts.state == SYNCED
