@@ -7,10 +7,17 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   (the time from bytes in to frame out is measured; above ``health.overrun_ms`` it is a counted
   timing overrun);
 - a tick every 10 ms: the core's input timeouts, the CAN output's retries and reopening, and the
-  systemd watchdog ping (``WATCHDOG=1`` at half of ``WatchdogSec``). The ping comes from this
-  loop, so a blocked pipeline stops it and systemd restarts the service;
+  systemd watchdog ping (``WATCHDOG=1`` at half of ``WatchdogSec``, see "Watchdog" below);
+- every exception of the loop's work is counted by where it happened (``core.exceptions``,
+  ``recorder.exceptions``, ``output.exceptions``, ``tick.exceptions``, ``periodic.exceptions``;
+  all of them in ``loop.exceptions``), logged the first time and every 1000th, and survived: one
+  message of a chunk that raises in the core does not drop the rest of the chunk nor the frames
+  already made from it (:class:`~odonetd.core.ProcessingCore` ``on_error``), one frame that
+  cannot be handed to the output does not drop the others, a recorder that raises does not keep
+  the chunk from the core;
 - every ``health.metrics_period_s`` the metrics file; every ``recorder.flush_period_s`` the
-  recorder's write + fsync (in a worker thread); every ``persistence.save_period_s`` the state file;
+  recorder's write + fsync (in a worker thread); every ``persistence.save_period_s`` the state file
+  (taken on the loop, written and fsync'ed in a worker thread, so a slow disk never delays a frame);
   with ``speed.label_store.enabled``, every second the label store's full chunks (compensated
   samples + the filter's GNSS-aided speed, for ``tools/odonet_finetune.py``), in a worker thread;
 - start-up: the config is already validated; the model is loaded and verified (a missing or
@@ -22,6 +29,24 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   ``READY_RETRY_S`` (counted ``notify.ready_failed``);
 - SIGTERM / SIGINT: ``STOPPING=1``, inputs closed, queued frames flushed, state saved, recorder
   and label store flushed, metrics written, exit 0. SIGHUP saves the state and rewrites the metrics.
+
+Watchdog: at each ping slot the loop judges the window since the previous one (state
+``pipeline``, in the metrics and the journal):
+
+- ``running``: input arrived, and no input whose messages raised in the core made nothing: the
+  IMU's samples made frames, the receiver's messages were processed: ``WATCHDOG=1``;
+- ``no input``: nothing arrived on either port (a sensor unplugged or silent, the ports open):
+  the loop is alive and has nothing to do, the speed frames go out 'not available' and the
+  status frame flags the inputs stale. ``WATCHDOG=1`` is sent and STATUS says "running, no
+  input: ...": a restart would not bring a sensor back, and a restart loop would end in systemd's
+  start limit with no frames on the bus at all;
+- ``failing``: an input's messages raised in the core since the last slot and none of them made
+  anything (no frame from the IMU's samples, no GNSS message processed), or the periodic tick
+  raised every time: no ``WATCHDOG=1`` (counted ``watchdog.withheld``), so
+  systemd restarts the service after ``WatchdogSec`` (from its saved state), as for a hang. A
+  core that raises now and then is counted and keeps its ping.
+
+A loop that is blocked sends nothing, as before.
 """
 
 from __future__ import annotations
@@ -48,6 +73,8 @@ from odonetd.speed.labels import LabelStore
 log = logging.getLogger("odonetd")
 
 READY_WAIT_S = 10.0
+VERDICT_PERIOD_S = 0.5  # how often the pipeline is judged when systemd asks for no watchdog
+RUNNING, NO_INPUT, FAILING = "running", "no input", "failing"
 READY_RETRY_S = 0.5  # a READY=1 that could not be sent is sent again this often ...
 READY_RETRIES = 60  # ... this many times
 TICK_S = 0.01
@@ -82,11 +109,19 @@ class Daemon:
         self.labels: LabelStore | None = None  # speed.label_store: samples with GNSS-aided labels
         self.inputs: dict[str, SerialInput] = {}
         self._stop = asyncio.Event()
+        self._save_lock = asyncio.Lock()
+        self._bg: set[asyncio.Future] = set()  # SIGHUP saves in flight
         self.ready = asyncio.Event()
         self.timing_max_us = 0.0
         self._timing_us: list[float] = []
         self.watchdog_pings = 0
         self.started_mono = time.monotonic()
+        # the watchdog's window (see _pipeline_verdict): per source [messages, work done], per
+        # source the messages that raised, ticks that worked
+        self._window_feeds: dict[str, list[int]] = {}
+        self._window_errors: dict[str, int] = {}
+        self._window_ticks_ok = 0
+        self._last_input_mono = self.started_mono
 
     # -- start-up ------------------------------------------------------------------------------
     def prepare(self) -> None:
@@ -114,7 +149,8 @@ class Daemon:
             except OSError as exc:
                 log.warning("label store disabled: %s: %s", ls.directory, exc.strerror)
                 self.health.count("labels.open_failed")
-        self.core = ProcessingCore(cfg, self._model, saved=saved, health=self.health, labels=self.labels)
+        self.core = ProcessingCore(cfg, self._model, saved=saved, health=self.health, labels=self.labels,
+                                   on_error=self._on_core_error)
         self.output = make_can_output(cfg, self.health)
         self.output.open()
         if cfg.recorder.enabled:
@@ -129,18 +165,42 @@ class Daemon:
                 self.recorder = None
 
     # -- data path -----------------------------------------------------------------------------
+    def _loop_error(self, part: str, what: str, exc: BaseException) -> None:
+        """An exception in the loop's work (``part``: core, recorder, output, tick): counted as
+        ``PART.exceptions`` and in ``loop.exceptions``, logged the first time and every 1000th."""
+        self.health.count(f"{part}.exceptions")
+        self.health.count("loop.exceptions")
+        n = self.health.get(f"{part}.exceptions")
+        if n == 1 or n % 1000 == 0:
+            log.error("%s failed (%s: %d times so far)", what, part, n, exc_info=exc)
+
+    def _on_core_error(self, source: str, exc: Exception) -> None:
+        """One message of a chunk raised in the core: the rest of the chunk goes on."""
+        self._window_errors[source] = self._window_errors.get(source, 0) + 1
+        self._loop_error("core", f"processing a {source} message", exc)
+
     def _on_data(self, source: str, data: bytes, t_rx: float) -> None:
         t0 = time.perf_counter()
         if self.recorder is not None:
-            self.recorder.write(source, data, t_rx)
+            try:
+                self.recorder.write(source, data, t_rx)
+            except Exception as exc:  # the recording is lost for this chunk; the processing is not
+                self._loop_error("recorder", f"recording {source} input", exc)
+        errors0 = self._window_errors.get(source, 0)
+        frames0 = self._frames_decoded(source)
         try:
             outs = self.core.feed(source, data, t_rx)
-        except Exception:  # a bug in the pipeline must not kill the inputs: count and go on
-            self.health.count("core.exceptions")
-            n = self.health.get("core.exceptions")
-            if n == 1 or n % 1000 == 0:
-                log.exception("processing %s input failed (%d times so far)", source, n)
-            return
+        except Exception as exc:  # a bug outside the per-message loop: count and go on
+            self._window_errors[source] = errors0 + 1
+            self._loop_error("core", f"processing {source} input", exc)
+            outs = []
+        # the watchdog's window: [messages, work done] of this source; the work of the IMU is the frames
+        # made from its samples (its PPS_SYNC and DEVICE_INFO make none), that of the GNSS the
+        # messages processed without an exception
+        w = self._window_feeds.setdefault(source, [0, 0])
+        n = self._frames_decoded(source) - frames0
+        w[0] += n
+        w[1] += len(outs) if source == "imu" else max(0, n - (self._window_errors.get(source, 0) - errors0))
         self._send(outs)
         dt_us = (time.perf_counter() - t0) * 1e6
         if dt_us > self.timing_max_us:
@@ -151,13 +211,20 @@ class Daemon:
         if dt_us > self.cfg.health.overrun_ms * 1000:
             self.health.count("timing.overrun")
 
+    def _frames_decoded(self, source: str) -> int:
+        c = self.core
+        return c.imu_decoder.counters.frames_ok if source == "imu" else c.ubx.counters.frames_ok
+
     def _send(self, outs) -> None:
         for o in outs:
-            if isinstance(o, OutFrame):
-                self.output.submit(o)
-            elif isinstance(o, SerialOut) and self.esf is not None:
-                if not self.esf.write(o.data):
-                    self.health.count("esf.write_failed")
+            try:
+                if isinstance(o, OutFrame):
+                    self.output.submit(o)
+                elif isinstance(o, SerialOut) and self.esf is not None:
+                    if not self.esf.write(o.data):
+                        self.health.count("esf.write_failed")
+            except Exception as exc:  # this frame is lost, the others of the chunk are sent
+                self._loop_error("output", f"sending {getattr(o, 'name', 'a frame')}", exc)
         self.core.output_errors = self.output_errors()
 
     def output_errors(self) -> int:
@@ -174,20 +241,57 @@ class Daemon:
     # -- periodic work -----------------------------------------------------------------------
     async def _ticker(self) -> None:
         wd = self.notifier.watchdog_interval_s
-        next_wd = time.monotonic()
+        period = wd if wd is not None else VERDICT_PERIOD_S
+        next_wd = time.monotonic() + min(period, 0.1)
         while not self._stop.is_set():
             now = time.monotonic()
             try:
                 self._send(self.core.tick(now))
                 self.output.poll(now)
-            except Exception:
-                log.exception("tick failed")
-                self.health.count("core.exceptions")
-            if wd is not None and now >= next_wd:
-                self.notifier.watchdog()
-                self.watchdog_pings += 1
-                next_wd = now + wd
+                self._window_ticks_ok += 1
+            except Exception as exc:
+                self._loop_error("tick", "the periodic tick", exc)
+            if now >= next_wd:
+                if self._pipeline_verdict(now) != FAILING and wd is not None:
+                    self.notifier.watchdog()
+                    self.watchdog_pings += 1
+                elif wd is not None:
+                    self.health.count("watchdog.withheld")
+                next_wd = now + period
             await asyncio.sleep(TICK_S)
+
+    def _pipeline_verdict(self, now: float) -> str:
+        """Whether the loop turned what arrived since the last verdict into work (module
+        docstring, "Watchdog"): ``running``, ``no input`` or ``failing``; the window restarts."""
+        feeds = self._window_feeds
+        # a source whose messages all raised; bytes that made no message (noise, a frame cut in two)
+        # are not a failure of the pipeline (they are counted as input errors)
+        failing = [s for s, (n, ok) in feeds.items() if self._window_errors.get(s, 0) and not ok]
+        if not self.ready.is_set():  # starting: judged from READY=1 on
+            verdict, detail = RUNNING, ""
+            self._last_input_mono = now
+        elif self._window_ticks_ok == 0:
+            verdict, detail = FAILING, "the periodic tick raises every time"
+        elif failing:
+            verdict, detail = FAILING, f"every {', '.join(sorted(failing))} input raised since the last check"
+        elif not feeds:
+            silent = now - self._last_input_mono
+            verdict, detail = NO_INPUT, f"nothing received on {', '.join(self.inputs) or 'the inputs'} for {silent:.1f} s"
+        else:
+            verdict, detail = RUNNING, ""
+            self._last_input_mono = now
+        self._window_feeds = {}
+        self._window_errors = {}
+        self._window_ticks_ok = 0
+        if not self.ready.is_set():
+            return verdict
+        if self.health.set_state("pipeline", verdict, detail,
+                                 level=logging.INFO if verdict == RUNNING else logging.WARNING):
+            if verdict == NO_INPUT:
+                self.notifier.notify(STATUS=f"running, no input: {detail}")
+            elif verdict == RUNNING and self.ready.is_set():
+                self.notifier.notify(STATUS="running")
+        return verdict
 
     async def _every(self, period_s: float, fn, *, thread: bool = False) -> None:
         while not self._stop.is_set():
@@ -199,20 +303,37 @@ class Daemon:
             try:
                 if thread:
                     await asyncio.to_thread(fn)
+                elif asyncio.iscoroutinefunction(fn):
+                    await fn()
                 else:
                     fn()
-            except Exception:
-                log.exception("periodic task %s failed", getattr(fn, "__name__", fn))
-                self.health.count("core.exceptions")
+            except Exception as exc:
+                self._loop_error("periodic", f"periodic task {getattr(fn, '__name__', fn)}", exc)
 
     def save_state(self) -> None:
+        """Save the state now, in the calling thread (start-up and tests; the loop uses
+        :meth:`save_state_async`)."""
+        self._write_state(self._state_snapshot())
+
+    def _state_snapshot(self) -> tuple[dict, float]:
+        # taken on the loop's thread: the core is not shared with the worker
+        return self.core.persisted(), self.core._c.last_imu_t or 0.0
+
+    def _write_state(self, snap: tuple[dict, float]) -> None:
         p = self.cfg.persistence.state_file
         try:
-            save_state(p, self.core.persisted(), self.core._c.last_imu_t or 0.0)
+            save_state(p, snap[0], snap[1])
             self.health.count("persist.saved")
         except (OSError, ValueError) as exc:
             self.health.count("persist.save_failed")
             log.warning("state not saved to %s: %s", p, exc)
+
+    async def save_state_async(self) -> None:
+        """The state taken on the loop, written (temp file, fsync, rename, fsync of the folder) in a
+        worker thread: a slow disk delays the save, never the processing loop. One save at a time."""
+        async with self._save_lock:
+            snap = self._state_snapshot()
+            await asyncio.get_running_loop().run_in_executor(None, self._write_state, snap)
 
     def snapshot(self) -> dict:
         t = sorted(self._timing_us)
@@ -249,6 +370,13 @@ class Daemon:
     def stop(self) -> None:
         self._stop.set()
 
+    def _on_sighup(self) -> None:
+        """SIGHUP: save the state (in the worker thread) and rewrite the metrics."""
+        task = asyncio.ensure_future(self.save_state_async())
+        self._bg.add(task)
+        task.add_done_callback(self._bg.discard)
+        self.write_metrics()
+
     async def run(self) -> int:
         if self.core is None:
             self.prepare()
@@ -259,7 +387,7 @@ class Daemon:
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
         try:
-            loop.add_signal_handler(signal.SIGHUP, lambda: (self.save_state(), self.write_metrics()))
+            loop.add_signal_handler(signal.SIGHUP, self._on_sighup)
         except (NotImplementedError, RuntimeError, ValueError):
             pass
         cfg = self.cfg
@@ -277,7 +405,7 @@ class Daemon:
             tasks.append(asyncio.ensure_future(self.esf.run()))
         tasks.append(asyncio.ensure_future(self._ticker()))
         tasks.append(asyncio.ensure_future(self._every(cfg.health.metrics_period_s, self.write_metrics)))
-        tasks.append(asyncio.ensure_future(self._every(cfg.persistence.save_period_s, self.save_state)))
+        tasks.append(asyncio.ensure_future(self._every(cfg.persistence.save_period_s, self.save_state_async)))
         if self.recorder is not None:
             tasks.append(asyncio.ensure_future(self._every(cfg.recorder.flush_period_s, self.recorder.flush, thread=True)))
         if self.labels is not None:
@@ -294,7 +422,7 @@ class Daemon:
         await asyncio.gather(*tasks, return_exceptions=True)
         self.output.flush(timeout_s=0.5)
         self.output.close()
-        self.save_state()
+        await self.save_state_async()
         if self.recorder is not None:
             await asyncio.to_thread(self.recorder.close)
         if self.labels is not None:
