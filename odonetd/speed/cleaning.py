@@ -42,7 +42,7 @@ SAMPLE_RATE_HZ = 50.0
 # The network's window, 50 samples = 1 s at 50 Hz (the paper's). The default of the trainer
 # (tools/odonet/net.py ArchSpec.window), of the daemon's expectation (speed.model.window) and of the
 # datasets; a model of another window runs with speed.model.window set to its card's (2 s was
-# studied: models/README.md "Window length").
+# studied: docs/studies/model-studies.md "Window length").
 WINDOW_SAMPLES = 50
 CUTOFF_FRACTION = 0.4  # anti-alias cut-off as a fraction of the output rate (20 Hz at 50 Hz)
 KERNEL_HALF_S = 0.3  # half-length of the resampling kernel

@@ -28,7 +28,7 @@ class ArchSpec:
     kernels: tuple[int, ...] = (5, 5, 3, 3)
     pools: tuple[int, ...] = (2, 2, 2, 2)
     fc_units: tuple[int, ...] = (64, 32)
-    dropout: float = 0.2  # 0.5 (the paper's) until 2026-12-18: it shrank the fit towards the mean speed (models/README.md)
+    dropout: float = 0.2  # 0.5 (the paper's) until 2026-12-18: it shrank the fit towards the mean speed (docs/studies/model-studies.md, "Dropout")
     batchnorm: bool = True  # after each convolution (folded into it in the exported graph)
     window: int = WINDOW_SAMPLES
     channels: int = 6
