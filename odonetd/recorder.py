@@ -15,8 +15,12 @@ Crash safety: records are appended to an in-memory buffer and written + fsync'ed
 per ``flush_period_s`` (0.5 s by default), so a power cut loses at most the last second. A torn last record
 (power cut mid-write) is detected (short header, short payload or bad CRC at the end of a file)
 and skipped on replay; damage in the middle of a file is counted and the reader resynchronises
-on the next record magic. Files rotate at ``rotate_bytes`` and the oldest are deleted while the
-folder holds more than ``max_total_bytes``. Names are ``odonetd-NNNNNN.orec`` in order.
+on the next record magic. A new file's directory entry is made durable (fsync of the folder)
+before records go into it, so a power cut cannot lose a file whose records were fsync'ed. Files
+rotate at ``rotate_bytes``; before every write the oldest files are deleted while the folder's
+recordings and the bytes about to be written exceed ``max_total_bytes`` (the file being written
+is never deleted, so a budget smaller than one file is exceeded by that file alone). Names are
+``odonetd-NNNNNN.orec`` in order.
 """
 
 from __future__ import annotations
@@ -205,7 +209,16 @@ class Recorder:
         if self._fh.tell() == 0:
             self._fh.write(FILE_MAGIC)
         self._size = self._fh.tell()
-        self._prune()
+        if self.fsync:
+            self._fsync_folder()
+
+    def _fsync_folder(self) -> None:
+        """Make the new file's directory entry durable (its data is fsync'ed by :meth:`flush`)."""
+        fd = os.open(self.folder, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def _close_file(self) -> None:
         if self._fh is not None:
@@ -214,10 +227,16 @@ class Recorder:
             finally:
                 self._fh = None
 
-    def _prune(self) -> None:
+    def _prune(self, incoming: int = 0) -> None:
+        """Delete the oldest recordings while they and ``incoming`` more bytes exceed the budget."""
         files = sorted(p for p in self.folder.iterdir() if FILE_RE.match(p.name))
-        sizes = {p: p.stat().st_size for p in files}
-        total = sum(sizes.values())
+        sizes = {}
+        for p in files:
+            try:
+                sizes[p] = p.stat().st_size
+            except FileNotFoundError:  # removed by hand meanwhile
+                sizes[p] = 0
+        total = sum(sizes.values()) + incoming
         for p in files:
             if total <= self.max_total_bytes or p == self.current:
                 break
@@ -237,6 +256,7 @@ class Recorder:
             try:
                 if self._fh is None or self._size >= self.rotate_bytes:
                     self._open_next()
+                self._prune(len(data))
                 self._fh.write(data)
                 self._fh.flush()
                 if self.fsync:
@@ -245,7 +265,6 @@ class Recorder:
                 self.bytes_written += len(data)
                 if self._size >= self.rotate_bytes:
                     self._close_file()
-                    self._prune()
             except OSError as exc:
                 self.write_errors += 1
                 self.last_error = f"{exc.strerror or exc}"

@@ -5,8 +5,10 @@ the daemon calls :meth:`LabelStore.add` for every compensated 50 Hz sample with 
 filter's forward speed and its std. The store keeps the samples (not the overlapping windows:
 a window is any ``window`` consecutive stored samples, so this takes 1/50 of the disk and loses nothing)
 in chunk files ``labels-<start ms>.npz`` of ``chunk_s`` seconds, each written atomically (temp
-file, fsync, rename, fsync of the folder), and deletes the oldest chunks once the folder exceeds
-``budget_mb``. A torn or foreign file in the folder is skipped on reading (counted), never fatal.
+file, fsync, rename, fsync of the folder; the temp file removed when the write fails), and deletes
+the oldest chunks once the folder exceeds ``budget_mb``; the temp files a crash or a power cut left
+(``.labels-*.tmp``) count against the budget and are removed at start and before every deletion
+pass. A torn or foreign file in the folder is skipped on reading (counted), never fatal.
 
 Per stored sample: ``t_s`` (float64), ``x`` (6 channels, float16 or float32, CHANNELS order,
 vehicle FRD), ``label_mps`` and ``label_sd_mps`` (float32). About 24 bytes per sample in float16:
@@ -41,6 +43,7 @@ class LabelStoreCounters:
     skipped_bad: int = 0  # non-finite values
     chunks_written: int = 0
     chunks_deleted: int = 0
+    temp_removed: int = 0  # temporary files of writes cut short (a crash, a power cut) removed
     write_errors: int = 0
     last_error: str = ""
 
@@ -59,14 +62,25 @@ def _fsync_dir(path: Path) -> None:
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that a power cut leaves either the old file or the whole new one."""
+    """Write ``data`` to ``path`` so that a power cut leaves either the old file or the whole new one.
+    On an error (a full disk, a file size limit) the temporary file is removed before it is raised."""
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
     _fsync_dir(path.parent)
+
+
+TEMP_GLOB = ".labels-*.tmp"  # write_atomic's temporary files: only a power cut or a crash leaves one
 
 
 class LabelStore:
@@ -91,6 +105,7 @@ class LabelStore:
         # full chunks waiting for :meth:`write_pending` (the daemon writes them in a worker thread,
         # so the fsync never stalls the processing loop); deque append/popleft are thread-safe
         self._pending: deque[dict[str, np.ndarray]] = deque()
+        self.enforce_budget()  # a store left over its budget, or with a torn write's temp file
 
     def add(self, t_s: float, omega_v, f_v, label_mps: float, label_sd_mps: float, good_fix: bool) -> None:
         """Offer one compensated sample; it is kept only with a good fix and a label std within the limit."""
@@ -177,10 +192,26 @@ class LabelStore:
         return chunk_files(self.dir)
 
     def enforce_budget(self) -> None:
+        """Delete the oldest chunks while the folder's chunks and temporary files exceed the budget.
+        The store has one writer and no write is in progress when this runs, so a temporary file
+        is what a crash or a power cut left: it counts against the budget and is removed first."""
         budget = self.cfg.budget_mb * 1024 * 1024
+        for tmp in sorted(self.dir.glob(TEMP_GLOB)):
+            try:
+                tmp.unlink()
+                self.counters.temp_removed += 1
+            except FileNotFoundError:
+                pass
+            except OSError as exc:
+                self.counters.last_error = f"{tmp}: {exc}"
         files = self.chunks()
-        sizes = [p.stat().st_size for p in files]
-        total = sum(sizes)
+        sizes = []
+        for p in files:
+            try:
+                sizes.append(p.stat().st_size)
+            except FileNotFoundError:  # removed by hand meanwhile
+                sizes.append(0)
+        total = sum(sizes) + sum(_size(t) for t in self.dir.glob(TEMP_GLOB))  # temp files it could not remove
         i = 0
         while total > budget and i < len(files) - 1:  # never delete the newest chunk
             try:
@@ -190,6 +221,13 @@ class LabelStore:
                 self.counters.last_error = f"{files[i]}: {exc}"
             total -= sizes[i]
             i += 1
+
+
+def _size(p: Path) -> int:
+    try:
+        return p.stat().st_size
+    except OSError:
+        return 0
 
 
 def chunk_files(directory: Path) -> list[Path]:
