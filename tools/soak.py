@@ -15,10 +15,13 @@ Once a second: the daemon's CPU time and resident memory (/proc/PID), its frame 
 its metrics file: ``out.speed_frames`` and the CAN output's ``can_sent``), the watchdog pings
 received. The summary states and checks:
 
-- memory: RSS growth between the end of the first minute and the end (and the slope of a line
-  fitted over that span), bound ``--rss-growth-mib`` (default 8 MiB);
+- memory: RSS growth between the end of the first minute and the end, bound ``--rss-growth-mib``
+  (default 8 MiB), and its slope in MiB/h (a least-squares line through every sample of that
+  span, so one late allocation does not read as a leak the way the end points can);
 - output rate: speed frames per second in each minute; drift = largest minute's deviation from
-  the configured 50 Hz, bound ``--rate-drift`` (default 1 %);
+  the configured 50 Hz, bound ``--rate-drift`` (default 1 %); the mean rate (a line through the
+  frame counter over the same span) and its trend in Hz/h (a line through the per-minute rates:
+  a rate that sinks as the run goes on, which the largest minute's deviation can miss);
 - watchdog: the largest gap between pings and the number of gaps longer than WATCHDOG_USEC
   (each one a restart by systemd), bound 0;
 - CPU: mean and 99th percentile of the per-second CPU percentage (of one core);
@@ -157,6 +160,8 @@ def soak(minutes: float, workdir: Path, *, rss_growth_mib: float, rate_drift: fl
             per_min.append(_fit_slope([s["t"] for s in mm], [s["speed_frames"] for s in mm]))
     first_full = per_min[1:] or per_min  # the first minute holds the alignment
     drift = max((abs(r - 50.0) / 50.0 for r in first_full), default=float("nan"))
+    rate_mean = _fit_slope([s["t"] for s in warm], [s["speed_frames"] for s in warm])
+    trend = _fit_slope([k + 1.5 for k in range(len(first_full))], first_full) * 60.0 if len(first_full) >= 2 else float("nan")
     gaps = [b - a for a, b in zip(pings, pings[1:])]
     wd_s = wd_usec / 1e6
     misses = sum(1 for g in gaps if g > wd_s)
@@ -164,6 +169,8 @@ def soak(minutes: float, workdir: Path, *, rss_growth_mib: float, rate_drift: fl
         samples=len(samples),
         rss_mib_after_1min=round(rss0 / 1024, 2), rss_mib_end=round(rss1 / 1024, 2),
         rss_growth_mib=round((rss1 - rss0) / 1024, 2), rss_slope_mib_per_min=round(slope, 4),
+        rss_slope_mib_per_h=round(slope * 60.0, 3),
+        rate_mean_hz=round(rate_mean, 4), rate_trend_hz_per_h=round(trend, 4),
         rss_growth_bound_mib=rss_growth_mib,
         speed_rate_per_min_hz=[round(r, 3) for r in per_min], rate_drift=round(drift, 5), rate_drift_bound=rate_drift,
         watchdog_pings=len(pings), watchdog_max_gap_s=round(max(gaps), 3) if gaps else None,
@@ -187,9 +194,10 @@ def summary_lines(r: dict) -> list[str]:
         f"soak {r['minutes']:g} min: {'PASS' if r['ok'] else 'FAIL'}",
         f"  start to READY {r.get('start_to_ready_s')} s; stop on SIGTERM {r.get('stop_s')} s, exit {r.get('exit_status')}",
         f"  RSS {r['rss_mib_after_1min']} MiB after 1 min -> {r['rss_mib_end']} MiB at the end: growth "
-        f"{r['rss_growth_mib']} MiB (bound {r['rss_growth_bound_mib']}), slope {r['rss_slope_mib_per_min']} MiB/min",
+        f"{r['rss_growth_mib']} MiB (bound {r['rss_growth_bound_mib']}), slope {r['rss_slope_mib_per_h']} MiB/h "
+        f"(least squares over {r['samples']} samples)",
         f"  speed frames per second, per minute: {r['speed_rate_per_min_hz']}; drift from 50 Hz {100 * r['rate_drift']:.3f} % "
-        f"(bound {100 * r['rate_drift_bound']:g} %)",
+        f"(bound {100 * r['rate_drift_bound']:g} %); mean {r['rate_mean_hz']} Hz, trend {r['rate_trend_hz_per_h']} Hz/h",
         f"  watchdog: {r['watchdog_pings']} pings every {r['watchdog_interval_s']:g} s, largest gap {r['watchdog_max_gap_s']} s, "
         f"misses (gap > WATCHDOG_USEC) {r['watchdog_misses']}",
         f"  CPU {r['cpu_pct_mean']} % mean, {r['cpu_pct_p99']} % p99 (of one core); threads <= {r['threads_max']}; "
