@@ -136,6 +136,7 @@ class Daemon:
         if cfg.persistence.load_at_start:
             state, why = try_load_state(cfg.persistence.state_file)
             if state is not None:
+                self.health.count("persist.fields_dropped", len(state.dropped))  # each logged by persist
                 saved, why = saved_nav_state(state.state, str(cfg.persistence.state_file))
             if why:
                 log.warning("saved state not used: %s", why)

@@ -11,11 +11,20 @@ message and ignored (the daemon then starts from its configured defaults), never
 
 What goes into ``state`` is whatever the navigator's ``persisted()`` returns, flattened to
 names -> float, list of floats or short string.
+
+The estimates it knows are range-checked on loading (:data:`STATE_RANGES`: biases, mounting,
+odometer calibration, the wheel line's k and weights, their stds): a value outside its physical
+range is a diverged filter, or a file another program or version wrote with a valid checksum. Out
+of range, a field the navigator needs makes the whole file refused with one line naming the field,
+its value and the range (the daemon starts from its configured defaults); a field the navigator
+can do without (the wheel line's, learned again on the next drive) is dropped with a log line
+naming it, and the rest is used.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import tempfile
@@ -26,6 +35,27 @@ from typing import Any, Mapping
 
 FORMAT = "odonetd-state"
 VERSION = 1
+
+log = logging.getLogger("odonetd.persist")
+
+_DEG = math.pi / 180.0
+# field -> (lowest, highest, unit, optional): the physical range of each value (every element of a
+# list). Wide on purpose, a consumer MEMS of the worst kind and any mounting fit inside: what falls
+# outside is not an estimate. ``optional``: the navigator does without it (dropped alone).
+STATE_RANGES: dict[str, tuple[float, float, str, bool]] = {
+    "gyro_bias_rad_s": (-10 * _DEG, 10 * _DEG, "rad/s", False),
+    "accel_bias_mps2": (-2.0, 2.0, "m/s^2", False),
+    "gyro_bias_sd_rad_s": (0.0, 10 * _DEG, "rad/s", False),
+    "accel_bias_sd_mps2": (0.0, 2.0, "m/s^2", False),
+    "mounting_euler_rad": (-2 * math.pi, 2 * math.pi, "rad", False),
+    "mounting_sd_rad": (0.0, math.pi, "rad", False),
+    "odo_scale": (-0.5, 0.5, "", False),  # the scale error: the speed is (1 + odo_scale) x the measurement
+    "odo_scale_sd": (0.0, 1.0, "", False),
+    "odo_offset_mps": (-2.0, 2.0, "m/s", False),
+    "odo_offset_sd_mps": (0.0, 2.0, "m/s", False),
+    "wheel_line_k_hz_per_mps": (0.0, 10.0, "Hz/(m/s)", True),  # speed.wheel_line.k_hz_per_mps's range
+    "wheel_line_channel_weights": (0.0, 1.0, "", True),
+}
 
 
 class StateFileError(ValueError):
@@ -90,10 +120,38 @@ def _clean(state: Mapping[str, Any], where: str) -> dict[str, Any]:
     return out
 
 
+def _out_of_range(key: str, value: Any) -> str | None:
+    """Why ``value`` of ``key`` is outside :data:`STATE_RANGES`, or None."""
+    rng = STATE_RANGES.get(key)
+    if rng is None or isinstance(value, str):
+        return None
+    lo, hi, unit, _ = rng
+    vals = value if isinstance(value, list) else [value]
+    if all(lo <= v <= hi for v in vals):
+        return None
+    return f"field '{key}' is {value!r}{' ' + unit if unit else ''}, outside {lo:g}..{hi:g}"
+
+
+def _range_check(state: dict[str, Any], where: str) -> tuple[dict[str, Any], list[str]]:
+    """The state without its out-of-range optional fields, and a line for each dropped; raises
+    :class:`StateFileError` for an out-of-range field that is not optional."""
+    kept, dropped = dict(state), []
+    for key, value in state.items():
+        why = _out_of_range(key, value)
+        if why is None:
+            continue
+        if not STATE_RANGES[key][3]:
+            raise StateFileError(f"{where}: {why}: the saved state is ignored")
+        del kept[key]
+        dropped.append(f"{where}: {why}: this field is ignored, the rest of the saved state is used")
+    return kept, dropped
+
+
 @dataclass(frozen=True)
 class SavedState:
     t_s: float  # navigation time when it was saved
     state: dict[str, Any]
+    dropped: tuple[str, ...] = ()  # one line per out-of-range optional field left out of ``state``
 
 
 def encode_state(state: Mapping[str, Any], t_s: float) -> bytes:
@@ -140,7 +198,10 @@ def load_state(path: str | Path) -> SavedState:
     t_s = doc.get("t_s")
     if isinstance(t_s, bool) or not isinstance(t_s, (int, float)) or not math.isfinite(t_s):
         raise StateFileError(f"{path}: 't_s' is {t_s!r}, not a finite number")
-    return SavedState(t_s=float(t_s), state=clean)
+    kept, dropped = _range_check(clean, str(path))
+    for line in dropped:
+        log.warning("%s", line)
+    return SavedState(t_s=float(t_s), state=kept, dropped=tuple(dropped))
 
 
 def try_load_state(path: str | Path) -> tuple[SavedState | None, str | None]:
