@@ -98,6 +98,11 @@ class OutputConfig:
     )
     channel: str = param("can0", doc="CAN interface (socketcan), virtual channel name, or the channel name in the log")
     log_path: Path = param(Path("/var/log/odonetd/can.log"), doc="the candump .log file (interface candump-log)")
+    log_rotate_mb: float = param(
+        64.0, lo=0.0, hi=1e6, unit="MiB",
+        doc="candump-log: the file is appended to across restarts and renamed with a time stamp beyond this size (0: never)",
+    )
+    log_keep: int = param(8, lo=0, hi=100000, unit="files", doc="candump-log: rotated files kept, the oldest deleted (0: all kept)")
     frame_format: Literal["odonetd", "j1939-ccvs1"] = param(
         "odonetd", doc="odonetd speed+status frames (firmware_protocol/odonetd.dbc) or J1939 CCVS1 (PGN 65265)"
     )
@@ -135,6 +140,11 @@ class PersistenceConfig:
 class HealthConfig:
     metrics_file: Path = param(Path("/run/odonetd/metrics.json"), doc="JSON snapshot read by 'odonetd status'")
     metrics_period_s: float = param(1.0, lo=0.1, hi=3600.0, unit="s", doc="how often the metrics file is rewritten")
+    prometheus_textfile: Path | None = param(
+        None,
+        doc="also write the metrics here in Prometheus text format, for node_exporter's textfile collector "
+        "(a .prom file, replaced atomically, labelled with the version and the model's sha256); unset: not written",
+    )
     overrun_ms: float = param(
         20.0, lo=0.1, hi=10000.0, unit="ms", doc="processing one input chunk longer than this is a timing overrun"
     )

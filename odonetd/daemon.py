@@ -64,6 +64,7 @@ from odonetd.core import ProcessingCore, SerialOut, load_model, saved_nav_state
 from odonetd.health import Health, write_metrics
 from odonetd.io.can_output import CandumpLogBackend, CanOutput, OutFrame, PythonCanBackend
 from odonetd.io.notify import SystemdNotifier
+from odonetd.io.prometheus import write_for_daemon as write_prometheus
 from odonetd.io.serial_port import SerialInput
 from odonetd.io.ubx_config import valset_rates
 from odonetd.persist import save_state, try_load_state
@@ -87,7 +88,8 @@ class StartupError(RuntimeError):
 def make_can_output(cfg: Config, health: Health) -> CanOutput:
     o = cfg.output
     if o.interface == "candump-log":
-        backend = CandumpLogBackend(o.log_path, o.channel)
+        backend = CandumpLogBackend(o.log_path, o.channel, append=True, rotate_bytes=int(o.log_rotate_mb * 2**20),
+                                    keep=o.log_keep)  # a restart continues the file; rotated by size
     else:
         backend = PythonCanBackend(o.interface, o.channel)
     return CanOutput(backend, health=health, queue_max=o.queue_max, max_age_s=o.max_age_s,
@@ -359,13 +361,16 @@ class Daemon:
 
     def write_metrics(self) -> None:
         p = self.cfg.health.metrics_file
+        snap = self.snapshot()
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
-            write_metrics(p, self.snapshot())
+            write_metrics(p, snap)
         except OSError as exc:
             self.health.count("metrics.write_failed")
             if self.health.get("metrics.write_failed") == 1:
                 log.warning("metrics file %s not written: %s", p, exc.strerror)
+        if self.cfg.health.prometheus_textfile is not None:  # the same snapshot for node_exporter
+            write_prometheus(self.cfg.health.prometheus_textfile, snap, self._model, self.health)
 
     # -- main ----------------------------------------------------------------------------------
     def stop(self) -> None:

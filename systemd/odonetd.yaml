@@ -50,6 +50,11 @@ output:
   channel: can0
   # the candump .log file (interface candump-log)
   log_path: /var/log/odonetd/can.log
+  # candump-log: the file is appended to across restarts and renamed with a time stamp beyond this
+  # size (0: never) [MiB; range 0.0 .. 1000000.0]
+  log_rotate_mb: 64.0
+  # candump-log: rotated files kept, the oldest deleted (0: all kept) [files; range 0 .. 100000]
+  log_keep: 8
   # odonetd speed+status frames (firmware_protocol/odonetd.dbc) or J1939 CCVS1 (PGN 65265) [one of
   # odonetd, j1939-ccvs1]
   frame_format: odonetd
@@ -622,6 +627,10 @@ health:
   metrics_file: /run/odonetd/metrics.json
   # how often the metrics file is rewritten [s; range 0.1 .. 3600.0]
   metrics_period_s: 1.0
+  # also write the metrics here in Prometheus text format, for node_exporter's textfile collector
+  # (a .prom file, replaced atomically, labelled with the version and the model's sha256); unset:
+  # not written
+  prometheus_textfile: null
   # processing one input chunk longer than this is a timing overrun [ms; range 0.1 .. 10000.0]
   overrun_ms: 20.0
 # logging

@@ -25,11 +25,12 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import IO, Callable, Protocol
 
 import can
 
@@ -171,21 +172,59 @@ class CandumpLogBackend:
     """Writes frames to a candump ``.log`` file (``(t) channel ID#DATA``), as ``candump -l`` does.
 
     Timestamps are the frames' navigation times, so a replay writes the same file every time.
+    ``append``: a restarted daemon continues the file instead of truncating it. ``rotate_bytes``
+    (0: never): beyond that size the file is renamed ``NAME_<time>_#NNN.log`` beside it and a new
+    one started (python-can's :class:`can.SizedRotatingLogger`), and of the renamed files the
+    newest ``keep`` are kept (0: all).
     """
 
-    def __init__(self, path: str | Path, channel: str = "can0") -> None:
+    def __init__(self, path: str | Path, channel: str = "can0", *, append: bool = False, rotate_bytes: int = 0,
+                 keep: int = 0) -> None:
         self.path = Path(path)
         self.channel = channel
+        self.append = append
+        self.rotate_bytes = int(rotate_bytes)
+        self.keep = int(keep)
         self.name = f"candump:{self.path}"
-        self._writer: can.io.CanutilsLogWriter | None = None
+        self._writer: can.io.CanutilsLogWriter | can.SizedRotatingLogger | None = None
         self._last_flush = time.monotonic()
         self.flush_period_s = 1.0  # written through to the file at least this often
+        self.rotations = 0
 
     def open(self) -> None:
         try:
-            self._writer = can.io.CanutilsLogWriter(str(self.path), channel=self.channel)
+            if self.rotate_bytes > 0:
+                # the rotating logger always appends: the size it compares starts at the file's
+                w = can.SizedRotatingLogger(str(self.path), max_bytes=self.rotate_bytes, channel=self.channel,
+                                            append=True)
+                w.rotator = self._rotate
+                self._writer = w
+            else:
+                self._writer = can.io.CanutilsLogWriter(str(self.path), channel=self.channel, append=self.append)
         except OSError as exc:
             raise BusGone(f"{self.path}: {exc.strerror}") from None
+
+    def _file(self) -> IO[str]:
+        w = self._writer
+        return w.writer.file if isinstance(w, can.SizedRotatingLogger) else w.file
+
+    def _rotate(self, source: str, dest: str) -> None:
+        if os.path.exists(source):
+            os.rename(source, dest)
+        self.rotations += 1
+        log.info("candump log %s rotated to %s", source, dest)
+        if self.keep > 0:
+            for old in self.rotated_files()[: -self.keep]:
+                try:
+                    old.unlink()
+                except FileNotFoundError:
+                    pass
+
+    def rotated_files(self) -> list[Path]:
+        """The renamed files of this log, oldest first (the name's time stamp and counter sort)."""
+        stem = self.path.name.split(".")[0]
+        suffix = "".join(self.path.suffixes[-2:])
+        return sorted(self.path.parent.glob(f"{stem}_*_#*{suffix}"))
 
     def send(self, frame: OutFrame) -> None:
         if self._writer is None:
@@ -194,7 +233,7 @@ class CandumpLogBackend:
             self._writer.on_message_received(frame.to_message(self.channel))
             now = time.monotonic()
             if now - self._last_flush >= self.flush_period_s:
-                self._writer.file.flush()
+                self._file().flush()
                 self._last_flush = now
         except OSError as exc:
             raise BusGone(f"{self.path}: {exc.strerror}") from None
@@ -204,7 +243,7 @@ class CandumpLogBackend:
 
     def flush(self) -> None:
         if self._writer is not None:
-            self._writer.file.flush()
+            self._file().flush()
 
     def close(self) -> None:
         if self._writer is not None:
