@@ -3,6 +3,7 @@
     odonetd demo                          # replay a built-in simulated drive to a virtual CAN bus
     odonetd run --config FILE             # the daemon (systemd: Type=notify)
     odonetd replay LOG [--realtime] [--config FILE] [--out FILE.log | --interface virtual ...] [--labels DIR]
+                       [--track FILE.gpx|FILE.csv]
     odonetd check-config FILE             # prints OK, or the one-line error and exits 1
     odonetd status [--metrics FILE]       # the running daemon's health (its metrics file)
     odonetd --version                     # version and the sha256 of the model it would load
@@ -105,6 +106,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print_frames=args.print,
             config_dir=Path(args.config).resolve().parent if args.config else None,
             labels_dir=Path(args.labels) if args.labels else None,
+            track=Path(args.track) if args.track else None,
+            track_every_s=args.track_every,
         )
     except (ReplayError, ConfigError, FileNotFoundError) as exc:
         print(_one_line(exc), file=sys.stderr)
@@ -173,6 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", metavar="DIR",
                    help="also store the labelled samples (GNSS-aided filter speed) in a label store in DIR, "
                    "for tools/odonet_finetune.py --store DIR")
+    p.add_argument("--track", metavar="FILE", help="write the fused trajectory (position, time, speed) as GPX 1.1, "
+                   "or as CSV when FILE ends in .csv")
+    p.add_argument("--track-every", type=float, default=0.2, metavar="S",
+                   help="one track point every S seconds of drive (default 0.2; 0: every IMU sample)")
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
     p.set_defaults(func=cmd_replay)
 

@@ -127,6 +127,11 @@ class UbxFixAssembler:
         self._leap_s = DEFAULT_LEAP_S
         self._ref_t: float | None = None  # GPS seconds of the latest known-week instant
 
+    @property
+    def leap_s(self) -> int:
+        """GPS - UTC in seconds: the receiver's (NAV-TIMEGPS) once it has said, else the default."""
+        return self._leap_s
+
     def push(self, msg) -> GnssFix | None:
         """Take one parsed UBX message; return a GnssFix when an epoch's fix is complete."""
         ident = getattr(msg, "identity", None)

@@ -19,6 +19,7 @@ from typing import Callable, Iterable
 
 from odonetd.core import Output, ProcessingCore, SerialOut, load_model
 from odonetd.io.can_output import CandumpLogBackend, CanOutput, OutFrame, PythonCanBackend
+from odonetd.io.track import TrackRecorder, write_track
 from odonetd.recorder import ReadStats, Record, read_recording
 from odonetd.speed.labels import LabelStore
 
@@ -100,10 +101,14 @@ def replay_to_output(
     print_frames: bool = False,
     config_dir: Path | None = None,
     labels_dir: Path | None = None,
+    track: Path | None = None,
+    track_every_s: float = 0.2,
 ) -> str:
     """``odonetd replay``: returns the one-paragraph summary to print. ``labels_dir``: harvest the
     recording's labelled samples into a label store there (as the daemon does with
-    ``speed.label_store``), for ``tools/odonet_finetune.py``."""
+    ``speed.label_store``), for ``tools/odonet_finetune.py``. ``track``: write the fused
+    trajectory there (GPX 1.1, CSV for a ``.csv`` name; :mod:`odonetd.io.track`), a point every
+    ``track_every_s`` seconds (0: every IMU sample)."""
     from firmware_protocol import can_frames as cf
 
     try:
@@ -113,7 +118,10 @@ def replay_to_output(
     store = None
     if labels_dir is not None:
         store = LabelStore(dataclasses.replace(cfg.speed.label_store, enabled=True, directory=Path(labels_dir)))
-    core = ProcessingCore(cfg, model, labels=store)
+    recorder = TrackRecorder(every_s=track_every_s) if track is not None else None
+    core = ProcessingCore(cfg, model, labels=store, on_sample=recorder)
+    if recorder is not None:
+        recorder.leap_s = lambda: core.fixes.leap_s  # GPS - UTC as the receiver last said
     output: CanOutput | None = None
     if out is not None:
         output = CanOutput(CandumpLogBackend(out, channel or cfg.output.channel), health=core.health, max_age_s=1e9)
@@ -144,6 +152,7 @@ def replay_to_output(
             output.close()
         if store is not None:
             store.flush()
+    track_note = _write_track(track, recorder, Path(log).name)
     h = core.health
     labels = "" if store is None else (
         f"; labels: {store.counters.kept} of {store.counters.offered} samples kept in "
@@ -153,4 +162,15 @@ def replay_to_output(
         f"{stats.frames} frames ({stats.speed_frames} speed, {h.get('out.speed_valid')} valid, "
         f"{h.get('out.speed_degraded')} degraded); torn {stats.read.torn_tail}, corrupt {stats.read.corrupt}; "
         f"input errors {core.input_errors()}; time {core.time.state}; nav restarts {core.nav_restarts}{labels}"
+        f"{track_note}"
     )
+
+
+def _write_track(path: Path | None, recorder: TrackRecorder | None, name: str) -> str:
+    if path is None or recorder is None:
+        return ""
+    try:
+        write_track(path, recorder.points, name)
+    except OSError as exc:
+        raise ReplayError(f"{path}: track not written: {exc.strerror}") from None
+    return f"; track: {len(recorder.points)} points in {recorder.segments} segments written to {path}"
