@@ -24,7 +24,7 @@ def test_non_editable_install_runs_the_demo_and_names_its_model_from_another_fol
     assert r.returncode == 0, r.stdout + r.stderr
     shutil.rmtree(src)  # nothing may come from the source tree now
     installed = site_packages(venv) / "odonetd"
-    assert not (site_packages(venv) / "__editable__.odonetd-0.1.0.pth").exists()
+    assert not list(site_packages(venv).glob("__editable__*"))
     assert (installed / "models" / "odonet.onnx").is_file() and (installed / "models" / "odonet.json").is_file()
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
