@@ -117,6 +117,13 @@ time:
   # width of the firmware microsecond counter (wraps at 2^bits; the v1 link carries u64) [range 16
   # .. 64]
   fw_wrap_bits: 64
+  # consecutive IMU samples agreeing on a new firmware timeline (backwards, or ahead of the
+  # receive clock) that make a firmware reset; fewer are skipped as wrong timestamps [range 1 ..
+  # 500]
+  reset_confirm: 3
+  # a PPS_SYNC received this much later than its firmware time implies (a host stall's burst) is
+  # paired through the fit, not by receive time [s; range 0.01 .. 10.0]
+  late_rx_s: 0.2
 # processing core
 core:
   # wait this long for PPS sync before navigating on coarse time [s; range 0.0 .. 600.0]
@@ -156,6 +163,9 @@ nav:
     arw_deg_per_sqrt_h: 1.0
     # accelerometer velocity random walk [m/s/sqrt(h); range 1e-05 .. 100.0]
     vrw_mps_per_sqrt_h: 0.3
+    # measure the noise at standstills (engine vibration included) and use it where it is larger
+    # than arw/vrw (odonetd.nav.imu_noise)
+    measure_in_vehicle: true
     # gyro bias instability: steady-state sigma of the Gauss-Markov bias [deg/h; range 0.0 ..
     # 100000.0]
     gyro_bias_sd_deg_per_h: 20.0
@@ -301,6 +311,10 @@ nav:
     # a component with y^2/S above this is rejected (3.84 = chi-square 1 dof, 95 %) [range 0.1 ..
     # 1000000.0]
     nis_threshold: 3.84
+    # the gate of the GNSS position components: y^2/S above this is rejected (25 = 5 sigma, PX4
+    # EKF2's EKF2_GPS_P_GATE; RTK errors are correlated over seconds, a 2 sigma gate refuses good
+    # fixes) [range 0.1 .. 1000000.0]
+    gnss_nis_threshold: 25.0
     # after this many consecutive rejections of a component (0: never), the next one is used with
     # its variance inflated so that its NIS equals the gate (protects against gate lock-out;
     # counted) [range 0 .. 1000]
@@ -337,8 +351,30 @@ nav:
     # calibration drive): the online states start with it; 0: the std of the status (init_sd_*)
     # [deg; range 0.0 .. 30.0]
     sd_deg: [0.0, 0.0]
+    # the installer's coarse orientation in words, the directions two IMU axes point in the
+    # vehicle, e.g. 'x forward, z up' or 'x backward, z down' (upside down and turned); replaces
+    # euler_deg when given. With status none it is only checked against the rotation found while
+    # driving
+    axes: ''
     # refine the pitch and heading mounting angles online (2 filter states)
     online: true
+    # with status none and nothing saved, find the whole rotation while driving
+    # (odonetd.nav.mount_search): body attitude by velocity matching, the forward axis from the
+    # velocity direction; NHC and the odometers wait for it
+    search: true
+    # the search takes the velocity direction only above this speed [m/s; range 0.5 .. 30.0]
+    search_min_speed_mps: 3.0
+    # and only while the yaw rate is below this (side slip in turns) [deg/s; range 0.1 .. 90.0]
+    search_max_turn_deg_per_s: 3.0
+    # straight driving the search averages over [s; range 0.5 .. 600.0]
+    search_time_s: 5.0
+    # largest rms spread of the velocity directions for the search to conclude [deg; range 0.1 ..
+    # 45.0]
+    search_max_spread_deg: 5.0
+    # the rotation found and the axes given may differ by this much before it is counted
+    # (nav.mounting_prior_disagrees) and logged; the rotation found is used [deg; range 1.0 ..
+    # 180.0]
+    prior_tolerance_deg: 30.0
     # initial std of the online states for status none [deg; range 0.01 .. 30.0]
     init_sd_none_deg: 5.0
     # initial std for status coarse [deg; range 0.01 .. 30.0]
@@ -369,6 +405,11 @@ nav:
     course_baseline_s: 0.4
     # two successive course estimates must agree this well [deg; range 0.1 .. 90.0]
     course_consistency_deg: 5.0
+    # mounting unknown and moving: the in-motion alignment concludes once the horizontal GNSS
+    # velocity has changed this much (turning or speeding up) [m/s; range 0.5 .. 50.0]
+    in_motion_dv_mps: 3.0
+    # the in-motion alignment restarts its window after this (gyro bias) [s; range 5.0 .. 600.0]
+    in_motion_window_s: 30.0
     # initial roll/pitch std after levelling [deg; range 0.01 .. 30.0]
     level_sd_deg: 2.0
     # initial heading std from the GNSS course [deg; range 0.01 .. 90.0]

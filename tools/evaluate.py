@@ -16,8 +16,12 @@ bus speed error in the outages and the reduction against NHC only.
 ``--model-per-drive DIR``: on a drive named NAME use ``DIR/<prefix>NAME/odonet.onnx`` (card beside
 it) where that file exists, e.g. a leave-one-drive-out model that never saw the drive; the other
 drives use ``--model`` (said on stderr and in the output: ``models`` in the JSON, one line in the
-table). ``--installation offline``: each run's mounting from the offline estimator instead of a
-calibration drive (:func:`odonetd.evaluation.runner.calibrated_installation`). ``outages
+table). Every run starts as a new box from nothing (the default configuration, the mounting found
+while driving) unless ``--installation calibrated`` (the mounting of a calibration drive on the same
+drive, :func:`odonetd.evaluation.runner.calibrated_installation`) or ``offline`` (the offline
+estimator's) is asked for. ``speed`` also scores the bus speed after each drive's first minute and the
+share of its valid frames flagged GNSS-aided, and gives the times the box was levelled, headed and
+its mounting coarse and fine. ``outages
 --box-state learned``: each run starts from what the core saved after a first run of the same mode
 with the same fixes (a box that has driven the car before) instead of nothing. ``outages
 --diagnose``: per outage, the network's speed error, the odometer scale/offset entering it and the
@@ -244,9 +248,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--model-prefix", default="lodo-", help="folder name prefix for --model-per-drive (default lodo-)")
         p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
         p.add_argument("--plots", metavar="DIR", help="also write PNG figures into DIR")
-        p.add_argument("--installation", choices=INSTALLATIONS, default="calibrated",
-                       help="mounting of each run: 'calibrated' (default), the navigator's at the end of a first nhc replay "
-                       "of the drive with the run's fixes (a box after one drive); 'offline', the offline estimator's")
+        p.add_argument("--installation", choices=INSTALLATIONS, default="new",
+                       help="what each run's box knows: 'new' (default), nothing: the default configuration, mounting "
+                       "found while driving, lever arms zero, default IMU noise; 'calibrated' assumes an installer who "
+                       "measured the lever arms and drove the car once: the navigator's mounting at the end of a first "
+                       "nhc replay of the same drive with the run's fixes, and the IMU noise measured on that drive; "
+                       "'offline' the same with the offline estimator's mounting from the whole drive")
         p.add_argument("--verbose", action="store_true", help="also show the core's log lines (state changes)")
         p.add_argument("--config", metavar="YAML", help="daemon config (partial) applied over the defaults and each "
                        "drive's installation (mounting, lever arms), e.g. to evaluate other nav settings")  # fmt: skip

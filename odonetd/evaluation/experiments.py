@@ -6,10 +6,13 @@
   at the antenna per outage and its RMS over outages (paper Table VI, Fig. 12).
 
 Both run the drives through :func:`odonetd.evaluation.runner.run_drive` (the daemon's processing
-core) and also return the traces, for the figures. ``installation``: ``"calibrated"`` (default) gives
+core) and also return the traces, for the figures. ``installation``: ``"new"`` (default) starts
+every run as a new box with the default configuration (:func:`odonetd.evaluation.runner.new_installation`:
+mounting unknown, found while driving; lever arms zero; default IMU noise); ``"calibrated"`` gives
 every run the mounting of a calibration drive with the fixes that run gets
-(:func:`odonetd.evaluation.runner.calibrated_installation`), ``"offline"`` the offline estimate
-(:func:`odonetd.evaluation.runner.installation_for`). ``box_state`` (outages): ``"fresh"`` (default)
+(:func:`odonetd.evaluation.runner.calibrated_installation`: an installer who drove the car once and
+kept the state, plus the lever arms and the IMU noise measured on the drive itself), ``"offline"``
+the offline estimate from the whole drive (:func:`odonetd.evaluation.runner.installation_for`). ``box_state`` (outages): ``"fresh"`` (default)
 starts every run with nothing saved, a new box; ``"learned"`` starts it from what the core saved at
 the end of a first run of the same mode with the same fixes (biases, mounting, odometer calibration,
 the wheel line's k and channel weights: a box that has driven the car once before, on this drive
@@ -27,18 +30,23 @@ import numpy as np
 
 from odonetd.data.drive import Drive
 from odonetd.evaluation import metrics
-from odonetd.evaluation.runner import MODES, Installation, RunTrace, calibrated_installation, installation_for, run_drive
+from odonetd.evaluation.runner import (
+    MODES, Installation, RunTrace, calibrated_installation, installation_for, new_installation, run_drive,
+)  # fmt: skip
 from odonetd.evaluation.schedule import Outage, drive_first_fix_s, drive_outages, gnss_keep_mask, sequence_outages
 from odonetd.speed import metrics as speed_metrics
 
 Array = np.ndarray
 ProgressFn = Callable[[str], None]
 RunFn = Callable[..., RunTrace]
-INSTALLATIONS: tuple[str, ...] = ("calibrated", "offline")
+INSTALLATIONS: tuple[str, ...] = ("new", "calibrated", "offline")
+SETTLE_S = 60.0  # the bus speed is scored also after the drive's first minute (the box aligning from nothing)
 BOX_STATES: tuple[str, ...] = ("fresh", "learned")
 
 
 def _installation(kind: str, drive: Drive, keep_fix: Array | None, overrides: dict | None) -> Installation:
+    if kind == "new":
+        return new_installation()
     if kind == "calibrated":
         return calibrated_installation(drive, keep_fix, overrides)
     if kind == "offline":
@@ -73,6 +81,8 @@ class SpeedSeries:
     t_bus_s: Array
     bus: Array
     truth_bus: Array
+    bus_gnss_aided: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    t_start_s: float = 0.0  # the drive's first IMU sample
 
 
 def speed_series(drive: Drive, trace: RunTrace) -> SpeedSeries:
@@ -89,6 +99,8 @@ def speed_series(drive: Drive, trace: RunTrace) -> SpeedSeries:
         t_bus_s=trace.t_bus_s,
         bus=trace.bus_speed_mps,
         truth_bus=ref.at(trace.t_bus_s),
+        bus_gnss_aided=trace.bus_gnss_aided,
+        t_start_s=float(drive.imu.t_s[0]),
     )
 
 
@@ -100,7 +112,9 @@ def speed_block(s: SpeedSeries | Sequence[SpeedSeries], zero_threshold_mps: floa
     ``zero_velocity``: the network's standstill flag against reference speed < 0.1 m/s (same instants
     as ``filtered``); ``bins`` of the filtered speed by reference speed, each with the issue's
     ``lo, hi, n, rmse, mae`` and the signed mean error ``bias`` (``bins_raw``: of the raw);
-    ``bus``: the CAN speed against the reference at the frame times.
+    ``bus``: the CAN speed against the reference at the frame times; ``bus_after_first_min`` the same
+    from ``SETTLE_S`` after each drive's start, and ``gnss_aided_share`` the share of its valid frames
+    flagged GNSS-aided.
     """
     parts = [s] if isinstance(s, SpeedSeries) else list(s)
     cat = lambda name: np.concatenate([np.asarray(getattr(p, name), dtype=float) for p in parts]) if parts else np.zeros(0)  # noqa: E731
@@ -108,12 +122,18 @@ def speed_block(s: SpeedSeries | Sequence[SpeedSeries], zero_threshold_mps: floa
     filt, truth_f = cat("filtered"), cat("truth_filtered")
     zero = np.concatenate([np.asarray(p.zero, dtype=bool) for p in parts]) if parts else np.zeros(0, dtype=bool)
     bus, truth_bus = cat("bus"), cat("truth_bus")
+    late = np.concatenate([np.asarray(p.t_bus_s) >= p.t_start_s + SETTLE_S for p in parts]) if parts else np.zeros(0, bool)
+    aided = np.concatenate([np.asarray(p.bus_gnss_aided, dtype=bool) if len(p.bus_gnss_aided) == len(p.bus)
+                            else np.zeros(len(p.bus), dtype=bool) for p in parts]) if parts else np.zeros(0, bool)  # fmt: skip
+    valid_late = late & np.isfinite(bus)
     return {
         "samples": int(np.sum(np.isfinite(raw) & np.isfinite(truth_raw))),
         "raw": speed_metrics.error_stats(raw, truth_raw),
         "filtered": speed_metrics.error_stats(filt, truth_f),
         "bus": speed_metrics.error_stats(bus, truth_bus),
         "bus_samples": int(np.sum(np.isfinite(bus) & np.isfinite(truth_bus))),
+        "bus_after_first_min": speed_metrics.error_stats(np.where(late, bus, np.nan), truth_bus),
+        "gnss_aided_share": float(aided[valid_late].mean()) if valid_late.any() else None,
         "bins": speed_metrics.speed_bins(filt, truth_f),
         "bins_raw": speed_metrics.speed_bins(raw, truth_raw),
         "zero_velocity": speed_metrics.zero_velocity_confusion(zero, truth_f, zero_threshold_mps),
@@ -133,7 +153,7 @@ def speed_experiment(
     run: RunFn = run_drive,
     overrides: dict | None = None,
     model_for: Mapping[str, Path] | None = None,
-    installation: str = "calibrated",
+    installation: str = "new",
 ) -> SpeedResult:
     """The speed evaluation of issue 6 (all GNSS used, the daemon as shipped: ``pseudo_odo``).
 
@@ -152,12 +172,21 @@ def speed_experiment(
         s = speed_series(drive, trace)
         series.append(s)
         out.append({"name": drive.name, **speed_block(s), "filter_delay_s": trace.filter_delay_s,
+                    "milestones_s": {k: v - float(drive.imu.t_s[0]) for k, v in trace.milestones.items() if k != "imu_noise"},
+                    "fixes_used": _fixes_used(trace.counters),
                     "core_s": trace.wall_s, "installation": trace.installation,
                     "model": None if mp is None else str(mp)})  # fmt: skip
         progress(f"[{i}/{len(drives)}] {drive.name}: done in {time.perf_counter() - t0:.1f} s")
     doc = {"drives": out, "overall": speed_block(series), "installation": installation,
            "runtime_s": time.perf_counter() - t_all}  # fmt: skip
     return SpeedResult(doc, series)
+
+
+def _fixes_used(counters: Mapping[str, int]) -> float | None:
+    """Share of the fixes the receiver gave that the filter took (``nav.accepted.gnss`` over
+    ``gnss.fix.fixes``)."""
+    n = counters.get("gnss.fix.fixes", 0)
+    return counters.get("nav.accepted.gnss", 0) / n if n else None
 
 
 # ----------------------------------------------------------------------------------- outages
@@ -215,7 +244,7 @@ def outage_experiment(
     run: RunFn = run_drive,
     overrides: dict | None = None,
     model_for: Mapping[str, Path] | None = None,
-    installation: str = "calibrated",
+    installation: str = "new",
     box_state: str = "fresh",
 ) -> OutageResult:
     """The outage evaluation of issue 6 (see :mod:`odonetd.evaluation.metrics` for the metric).

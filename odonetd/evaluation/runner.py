@@ -90,6 +90,7 @@ class RunTrace:
     # the speed frames put on CAN, decoded from their bytes (nan where not available or not valid)
     t_bus_s: Array  # (M,)
     bus_speed_mps: Array  # (M,)
+    bus_gnss_aided: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))  # (M,) the frame's gnss_aided flag
     # the network (empty in modes without the model)
     t_net_s: Array = field(default_factory=lambda: np.zeros(0))
     speed_raw_mps: Array = field(default_factory=lambda: np.zeros(0))
@@ -108,6 +109,8 @@ class RunTrace:
     model_path: str | None = None  # the model this run used (pseudo_odo), as given
     # what the core would save at the end (odonetd.persist: biases, mounting, odometer calibration, wheel line)
     persisted_end: PersistedNavState | None = None
+    # drive time the navigator was first levelled, headed, its mounting coarse, fine (Navigator.milestones)
+    milestones: dict = field(default_factory=dict)
 
 
 ProgressFn = Callable[[str], None]
@@ -198,6 +201,16 @@ def installation_for(drive: Drive) -> Installation:
     )
     _INSTALL_CACHE[key] = inst
     return inst
+
+
+def new_installation() -> Installation:
+    """A new box as it comes: the default configuration, nothing saved. Mounting unknown (status none:
+    the navigator finds it while driving, odonetd.nav.mount_search), lever arms zero, the default IMU
+    noise (the navigator raises it to what it measures at standstills)."""
+    return Installation(
+        C_bv=np.eye(3), mounting_status="none", lever_gnss_v=np.zeros(3), lever_wheel_v=np.zeros(3),
+        source={"mounting_source": "none: a new box with the default configuration", "lever_source": "default (zero)"},
+    )
 
 
 _CALIBRATED_CACHE: dict[tuple, Installation] = {}
@@ -451,6 +464,7 @@ def run_drive(
     core = ProcessingCore(cfg, model, saved=saved, on_sample=on_sample)
     t_bus: list[float] = []
     v_bus: list[float] = []
+    aided_bus: list[bool] = []
     t0 = time.perf_counter()
     for rec in records:
         if rec.source == "note":
@@ -462,6 +476,7 @@ def run_drive(
                 sf = cf.decode_speed(fr.data)
                 t_bus.append(fr.t_s)
                 v_bus.append(sf.speed_mps if sf.valid and sf.speed_mps is not None else math.nan)
+                aided_bus.append(sf.gnss_aided)
     wall = time.perf_counter() - t0
     n = len(ts)
     netarr = np.array(net, dtype=float).reshape(-1, 4)
@@ -477,6 +492,7 @@ def run_drive(
         lever_gnss_v=np.asarray(cfg.nav.lever_arms.gnss_antenna_v_m, dtype=float),
         t_bus_s=np.array(t_bus) - gps0,
         bus_speed_mps=np.array(v_bus, dtype=float),
+        bus_gnss_aided=np.array(aided_bus, dtype=bool),
         t_net_s=netarr[:, 0] - gps0,
         speed_raw_mps=netarr[:, 1],
         speed_filtered_mps=netarr[:, 2],
@@ -492,4 +508,5 @@ def run_drive(
         stationary=odoarr[:, 3] > 0.5,
         model_path=str(model_path) if use_model else None,
         persisted_end=core.persisted_state(),
+        milestones={**{k: v - gps0 for k, v in core.nav.milestones.items()}, "imu_noise": core.nav.imu_noise},
     )

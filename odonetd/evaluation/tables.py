@@ -54,6 +54,18 @@ def speed_table(doc: Mapping[str, Any]) -> str:
     z = doc["overall"]["zero_velocity"]
     lines.append("")
     lines.append(f"zero velocity, pooled: tp {z['tp']}  fp {z['fp']}  tn {z['tn']}  fn {z['fn']}")
+    lines.append("")
+    lines.append(f"The box from its start (installation {doc.get('installation', '?')}): bus speed after the first minute, "
+                 "share of its valid frames GNSS-aided, fixes used; s from the drive's start to levelled, heading, "
+                 "mounting coarse, fine")
+    lines.append(f"{'drive':<22}{'bus rmse':>9} {'aided%':>7} {'fixes%':>7}  {'level':>6} {'heading':>7} {'coarse':>6} {'fine':>6}")
+    for d in rows:
+        ms = d.get("milestones_s", {})
+        t = lambda k: "-" if ms.get(k) is None else f"{ms[k]:.0f}"  # noqa: E731
+        lines.append(
+            f"{d['name']:<22}{_f(d['bus_after_first_min']['rmse']):>9} {_pct(d.get('gnss_aided_share')):>7} "
+            f"{_pct(d.get('fixes_used')):>7}  {t('level'):>6} {t('heading'):>7} {t('mounting_coarse'):>6} {t('mounting_fine'):>6}"
+        )
     return "\n".join(lines)
 
 

@@ -30,6 +30,10 @@ from odonetd.params import param, section
 class ImuNoiseConfig:
     arw_deg_per_sqrt_h: float = param(1.0, lo=1e-4, hi=100.0, unit="deg/sqrt(h)", doc="gyro angle random walk")
     vrw_mps_per_sqrt_h: float = param(0.3, lo=1e-5, hi=100.0, unit="m/s/sqrt(h)", doc="accelerometer velocity random walk")
+    measure_in_vehicle: bool = param(
+        True, doc="measure the noise at standstills (engine vibration included) and use it where it is larger than "
+        "arw/vrw (odonetd.nav.imu_noise)",
+    )  # fmt: skip
     gyro_bias_sd_deg_per_h: float = param(
         20.0, lo=0.0, hi=1e5, unit="deg/h", doc="gyro bias instability: steady-state sigma of the Gauss-Markov bias"
     )
@@ -206,6 +210,10 @@ class GatingConfig:
     nis_threshold: float = param(
         3.84, lo=0.1, hi=1e6, doc="a component with y^2/S above this is rejected (3.84 = chi-square 1 dof, 95 %)"
     )
+    gnss_nis_threshold: float = param(
+        25.0, lo=0.1, hi=1e6, doc="the gate of the GNSS position components: y^2/S above this is rejected (25 = 5 sigma, "
+        "PX4 EKF2's EKF2_GPS_P_GATE; RTK errors are correlated over seconds, a 2 sigma gate refuses good fixes)",
+    )  # fmt: skip
     soft_after: int = param(
         5,
         lo=0,
@@ -264,7 +272,36 @@ class MountingConfig:
         doc="std of euler_deg's pitch and yaw where it is known (e.g. the navigator's own after a calibration drive): the "
         "online states start with it; 0: the std of the status (init_sd_*)",
     )  # fmt: skip
+    axes: str = param(
+        "", doc="the installer's coarse orientation in words, the directions two IMU axes point in the vehicle, e.g. "
+        "'x forward, z up' or 'x backward, z down' (upside down and turned); replaces euler_deg when given. With "
+        "status none it is only checked against the rotation found while driving",
+    )  # fmt: skip
     online: bool = param(True, doc="refine the pitch and heading mounting angles online (2 filter states)")
+    search: bool = param(
+        True, doc="with status none and nothing saved, find the whole rotation while driving (odonetd.nav.mount_search): "
+        "body attitude by velocity matching, the forward axis from the velocity direction; NHC and the odometers wait for it",
+    )  # fmt: skip
+    search_min_speed_mps: float = param(
+        3.0, lo=0.5, hi=30.0, unit="m/s", doc="the search takes the velocity direction only above this speed"
+    )
+    search_max_turn_deg_per_s: float = param(
+        3.0, lo=0.1, hi=90.0, unit="deg/s", doc="and only while the yaw rate is below this (side slip in turns)"
+    )
+    search_time_s: float = param(5.0, lo=0.5, hi=600.0, unit="s", doc="straight driving the search averages over")
+    search_max_spread_deg: float = param(
+        5.0, lo=0.1, hi=45.0, unit="deg", doc="largest rms spread of the velocity directions for the search to conclude"
+    )
+    prior_tolerance_deg: float = param(
+        30.0, lo=1.0, hi=180.0, unit="deg", doc="the rotation found and the axes given may differ by this much before "
+        "it is counted (nav.mounting_prior_disagrees) and logged; the rotation found is used",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        if self.axes:
+            from odonetd.nav.mount_search import axes_to_dcm
+
+            axes_to_dcm(self.axes, "axes")  # ValueError: the loader names the file and section
     init_sd_none_deg: float = param(5.0, lo=0.01, hi=30.0, unit="deg", doc="initial std of the online states for status none")
     init_sd_coarse_deg: float = param(2.0, lo=0.01, hi=30.0, unit="deg", doc="initial std for status coarse")
     init_sd_fine_deg: float = param(0.3, lo=0.001, hi=30.0, unit="deg", doc="initial std for status fine")
@@ -295,6 +332,13 @@ class InitConfig:
     )
     course_consistency_deg: float = param(
         5.0, lo=0.1, hi=90.0, unit="deg", doc="two successive course estimates must agree this well"
+    )
+    in_motion_dv_mps: float = param(
+        3.0, lo=0.5, hi=50.0, unit="m/s", doc="mounting unknown and moving: the in-motion alignment concludes once the "
+        "horizontal GNSS velocity has changed this much (turning or speeding up)",
+    )  # fmt: skip
+    in_motion_window_s: float = param(
+        30.0, lo=5.0, hi=600.0, unit="s", doc="the in-motion alignment restarts its window after this (gyro bias)"
     )
     level_sd_deg: float = param(2.0, lo=0.01, hi=30.0, unit="deg", doc="initial roll/pitch std after levelling")
     heading_sd_deg: float = param(3.0, lo=0.01, hi=90.0, unit="deg", doc="initial heading std from the GNSS course")

@@ -31,6 +31,10 @@ INPUT_COUNTERS = (
     "integrity_alarms",  # consistency monitor: episodes of NHC innovations persistently outside their covariance
     "integrity_failures",  # ... of which grossly so (speed not to be used)
     "integrity_inflations",  # its recovery step: velocity/attitude/gyro bias covariance inflated
+    "speed_mounting_unknown",  # odometer speeds left out while the mounting is searched (odonetd.nav.mount_search)
+    "imu_noise_raised",  # the process noise raised to the IMU noise measured at a standstill (odonetd.nav.imu_noise)
+    "mounting_found",  # the search concluded (the rotation set, status coarse)
+    "mounting_prior_disagrees",  # ... more than nav.mounting.prior_tolerance_deg from the installer's axes
 )
 
 

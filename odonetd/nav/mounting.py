@@ -49,7 +49,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from odonetd.nav import earth
-from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_to_rotvec, rotvec_to_dcm
+from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_to_rotvec, rotvec_to_dcm, wahba
 
 Array = np.ndarray
 
@@ -266,13 +266,6 @@ def rotation_error(C_est: Array, C_true: Array) -> Array:
     return quat_to_rotvec(dcm_to_quat(np.asarray(C_est) @ np.asarray(C_true).T))
 
 
-def _wahba(B: Array) -> Array:
-    """Rotation C maximising trace(C^T B) (SVD solution of Wahba's problem)."""
-    u, _, vt = np.linalg.svd(B)
-    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
-
-
 def _cum_integral(t: Array, x: Array) -> Array:
     """Cumulative trapezoid integral of (N, k) samples."""
     inc = 0.5 * (x[1:] + x[:-1]) * np.diff(t)[:, None]
@@ -364,7 +357,7 @@ def _initial_rotation(ep: _Epochs) -> Array:
     r = ep.w_b @ down_b
     f_v = np.column_stack([ep.speed_dot + ep.g * np.sin(ep.theta), ep.speed * r, -ep.g * np.cos(ep.theta)])
     w_v = np.column_stack([np.zeros_like(r), np.zeros_like(r), r])
-    return _wahba(f_v.T @ ep.f_b / 0.2**2 + w_v.T @ ep.w_b / 0.01**2)
+    return wahba(f_v.T @ ep.f_b / 0.2**2 + w_v.T @ ep.w_b / 0.01**2)
 
 
 def _solve(

@@ -45,6 +45,8 @@ import numpy as np
 
 from odonetd.gnss.fix import FixType, GnssFix
 from odonetd.nav import alignment, ekf, updates
+from odonetd.nav.imu_noise import StandstillNoise
+from odonetd.nav.mount_search import ForwardAxisSearch, axes_to_dcm
 from odonetd.nav.config import NavConfig
 from odonetd.nav.earth import omega_ie_n
 from odonetd.nav.ekf import Ekf
@@ -221,6 +223,7 @@ class Navigator:
         self._last_nis: Array | None = None
         self._average = cfg.imu.sample_convention == "average"
         self._gate = cfg.gating.nis_threshold
+        self._gate_gnss = cfg.gating.gnss_nis_threshold
         self._allowed_fix = set()
         for name in cfg.gnss.fix_types:
             if name not in _FIX_NAMES:
@@ -231,7 +234,8 @@ class Navigator:
 
         # estimates kept outside the INS state
         m = cfg.mounting
-        self._C_bv = euler_to_dcm(np.radians(m.euler_deg))
+        self._C_bv = axes_to_dcm(m.axes) if m.axes else euler_to_dcm(np.radians(m.euler_deg))
+        self._C_bv_prior = self._C_bv.copy() if m.axes else None  # checked against the rotation found
         self._mount_src_status: MountingStatus = m.status
         self._odo_scale = 0.0
         self._odo_offset = 0.0
@@ -272,6 +276,9 @@ class Navigator:
         q[16] = cfg.odometer.offset_rw_mps_per_sqrt_s**2
         q[17:19] = (m.rw_deg_per_sqrt_h * DEG / 60.0) ** 2
         self._q = q
+        # the noise measured in the car at standstills raises q's random walks where it is larger (imu_noise.py)
+        self._noise = StandstillNoise() if imu.measure_in_vehicle else None
+        self._arw_vrw = (imu.arw_deg_per_sqrt_h, imu.vrw_mps_per_sqrt_h)
         self._held_cache: dict[tuple[bool, bool, bool, bool], tuple[Array, Array]] = {}
         self._all3 = np.ones(3, dtype=bool)
         self._zupt_vetoed = False  # the detector's standstill is contradicted by the filter's speed
@@ -289,8 +296,17 @@ class Navigator:
         self._mode = FusionMode.INITIALISING
         self._state: NavState | None = None
         self._ekf: Ekf | None = None
+        # the mounting from nothing (odonetd.nav.mount_search): while it runs, NHC and the odometers wait
+        self._search: ForwardAxisSearch | None = None
+        self._in_motion: alignment.InMotionAligner | None = None
+        self._vm_pairs: list[tuple[Array, Array]] = []  # (INS, GNSS) horizontal velocity while coasting to the heading
+        self._vm_last: float | None = None  # the previous velocity-matching heading estimate
+        self._mount_found = False
+        self._milestones: dict[str, float] = {}  # first time levelled, heading, mounting coarse and fine
         if C_bv is not None:  # a mounting given (an estimator's) replaces the config's and the restored one
             self.set_mounting(C_bv, mounting_status or "coarse")
+        elif m.search and self._mount_src_status == "none":
+            self._start_search()
         self._imu_prev: ImuSample | None = None
         self._inc_prev = Increment.zero()
         self._C_bn = np.eye(3)
@@ -384,6 +400,8 @@ class Navigator:
         self._C_bv = C_bv.copy()
         self._mount_src_status = status
         self._mount_sd0 = sd_rad
+        if status != "none":
+            self._search = self._in_motion = None
         if self._ekf is not None:
             sd = self._mount_init_sd()
             self._ekf.reset_block(ekf.MOUNT, np.array(sd) ** 2)
@@ -405,6 +423,12 @@ class Navigator:
         return self._health.snapshot()
 
     @property
+    def milestones(self) -> dict[str, float]:
+        """Times (s, the IMU's time base) the box first got there from nothing: ``level``, ``heading``,
+        ``mounting_coarse`` (the rotation found or given), ``mounting_fine``."""
+        return dict(self._milestones)
+
+    @property
     def covariance(self) -> Array | None:
         return None if self._ekf is None else self._ekf.P.copy()
 
@@ -424,6 +448,10 @@ class Navigator:
         h0 = Hv[0]
         sd = np.sqrt(np.maximum(np.diag(P), 0.0))
         offset, outage_err = self._learned_offset(sd)
+        speed, speed_sd = float(v_v[0]), float(math.sqrt(max(h0 @ P @ h0, 0.0)))
+        if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
+            speed = float(np.linalg.norm(st.v_n))
+            speed_sd = float(np.sqrt(max(P[3, 3] + P[4, 4] + P[5, 5], 0.0)))
         return NavSolution(
             t_s=st.t_s,
             mode=self._mode,
@@ -438,8 +466,8 @@ class Navigator:
             attitude_sd_rad=sd[6:9],
             gyro_bias_rad_s=st.b_g.copy(),
             accel_bias_mps2=st.b_a.copy(),
-            speed_mps=float(v_v[0]),
-            speed_sd_mps=float(math.sqrt(max(h0 @ P @ h0, 0.0))),
+            speed_mps=speed,
+            speed_sd_mps=speed_sd,
             mounting_euler_rad=dcm_to_euler(self._C_bv),
             mounting_sd_rad=sd[17:19].copy(),
             mounting_status=self._mounting_status(sd),
@@ -519,14 +547,71 @@ class Navigator:
 
     def _mounting_status(self, sd: Array) -> MountingStatus:
         m = self.cfg.mounting
+        if self._search is not None:
+            return "none"
         if not m.online:
             return self._mount_src_status
         worst = max(sd[17], sd[18])
         if worst < m.fine_below_deg * DEG:
             return "fine"
-        if worst < m.coarse_below_deg * DEG:
+        if worst < m.coarse_below_deg * DEG or self._mount_found:
             return "coarse"
         return "none"
+
+    # --- the mounting from nothing
+
+    def _start_search(self) -> None:
+        m, c = self.cfg.mounting, self.cfg.init
+        self._search = ForwardAxisSearch(m.search_min_speed_mps, m.search_max_turn_deg_per_s * DEG, m.search_time_s,
+                                         m.search_max_spread_deg * DEG)  # fmt: skip
+        self._in_motion = alignment.InMotionAligner(c.in_motion_dv_mps, c.in_motion_window_s)
+        self._vm_pairs.clear()
+        self._vm_last = None
+
+    def _milestone(self, name: str) -> None:
+        if name not in self._milestones and self._state is not None:
+            self._milestones[name] = self._state.t_s
+
+    def _search_step(self) -> None:
+        """GNSS-aided, mounting unknown: one epoch of the forward-axis search (after a fix is used)."""
+        st = self._state
+        turn = float(self._C_bn[2] @ self._omega_corr)  # rate about the local vertical
+        found = self._search.add(st.t_s, st.v_n, self._C_bn, turn)
+        if found is None:
+            return
+        P = self._ekf.P
+        # the velocity direction is taken in the body through C_bn: its pitch and heading errors are the mounting's
+        sd = (math.hypot(found.sd_rad[0], math.sqrt(max(P[7, 7], 0.0))), math.hypot(found.sd_rad[1], math.sqrt(max(P[8, 8], 0.0))))
+        prior = self._C_bv_prior
+        if prior is not None:
+            ang = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(found.C_bv @ prior.T)) - 1.0) / 2.0))))
+            if ang > self.cfg.mounting.prior_tolerance_deg:
+                self._health.count("mounting_prior_disagrees")
+        self._health.count("mounting_found")
+        self.set_mounting(found.C_bv, "coarse", sd)
+        self._mount_found = True
+        self._milestone("mounting_coarse")
+
+    def _heading_by_velocity(self, v_gnss: Array) -> float | None:
+        """ALIGNING, mounting unknown: the heading correction that turns the coasting INS's velocity
+        onto the GNSS one (:func:`odonetd.nav.alignment.heading_offset`), once fast enough and consistent."""
+        c = self.cfg.init
+        speed = math.hypot(v_gnss[0], v_gnss[1])
+        if speed < c.static_speed_mps:
+            self._vm_pairs.clear()
+            self._vm_last = None
+            return None
+        self._vm_pairs.append((self._state.v_n[0:2].copy(), np.array(v_gnss[0:2], dtype=float)))
+        if speed < c.course_speed_mps or len(self._vm_pairs) < 3:
+            return None
+        x, y = zip(*self._vm_pairs[-10:])
+        dpsi, rms = alignment.heading_offset(np.array(x), np.array(y))
+        last, self._vm_last = self._vm_last, dpsi
+        if last is None or rms > 0.2 * speed:
+            return None
+        if abs((dpsi - last + math.pi) % (2 * math.pi) - math.pi) > c.course_consistency_deg * DEG:
+            return None
+        return dpsi
 
     def _gnss_recent(self) -> bool:
         """A GNSS fix used within ``odometer.hold_after_gnss_s``: the odometer calibration is estimated."""
@@ -635,6 +720,8 @@ class Navigator:
             if payload and not self._stationary:
                 self._gyro_acc = [0.0] * 7
                 self._t_last_zupt = -math.inf
+            if not payload and self._noise is not None:
+                self._noise.end_standstill()
             self._stationary = payload
 
     def _gnss_sd(self, fix: GnssFix) -> Array | None:
@@ -671,9 +758,15 @@ class Navigator:
             self._health.count("gnss_too_late")
             return
         self._t_last_fix_ok = st.t_s
-        if self._mode is FusionMode.ALIGNING and v_est is not None and self._course_ok(fix.t_s, v_est):
-            self._set_heading(fix, sd, v_est)
-            return
+        if self._mode is FusionMode.ALIGNING and v_est is not None:
+            if self._search is not None:  # the course says nothing of the body's heading: match velocities
+                dpsi = self._heading_by_velocity(v_est)
+                if dpsi is not None:
+                    self._set_heading(fix, sd, v_est, dpsi)
+                    return
+            elif self._course_ok(fix.t_s, v_est):
+                self._set_heading(fix, sd, v_est)
+                return
         if self._mode is FusionMode.ALIGNING and not self._aligning_static():
             # heading unknown and moving: an update would turn the heading error into tilt and
             # bias errors; coast until the course gives the heading (velocity is reset then)
@@ -695,6 +788,13 @@ class Navigator:
             H[0:2, 6:9] = 0.0
             H[0:2, 17:19] = 0.0
             r[0:2] += l_n[0] ** 2 + l_n[1] ** 2
+        elif self._search is not None:
+            # mounting unknown: so is the lever arm in the navigation frame; the same, in all three axes
+            l_n = self._C_bn @ (self._C_bv.T @ self._lever_gnss)
+            y -= l_n
+            H[:, 6:9] = 0.0
+            H[:, 17:19] = 0.0
+            r += float(l_n @ l_n)
         # A step of the innovation between consecutive fixes larger than the INS can drift in that
         # time is a GNSS glitch (the WID RTK jumps by ~1 m in north and down together for seconds):
         # from then on the fixes are left out whole until one passes the gate in every component
@@ -710,11 +810,11 @@ class Navigator:
         if self._gnss_glitch:
             S = (H @ self._ekf.P * H).sum(axis=1) + r
             nis = y * y / S
-            if np.all(nis <= self._gate) or fix.t_s - self._gnss_glitch_t > self.cfg.gating.gnss_glitch_s:
+            if np.all(nis <= self._gate_gnss) or fix.t_s - self._gnss_glitch_t > self.cfg.gating.gnss_glitch_s:
                 self._gnss_glitch = False
         if self._gnss_glitch:
             acc = np.zeros(3, dtype=bool)
-            self._health.record("gnss", st.t_s, float(nis.max()), self._gate, 3, 0)
+            self._health.record("gnss", st.t_s, float(nis.max()), self._gate_gnss, 3, 0)
             self._gnss_prev = (fix.t_s, y)
         else:
             acc = self._update("gnss", y, H, r)
@@ -727,6 +827,8 @@ class Navigator:
             self._t_last_gnss = st.t_s
             if self._mode is FusionMode.DEAD_RECKONING:
                 self._mode = FusionMode.GNSS_AIDED
+            if self._search is not None and self._mode is FusionMode.GNSS_AIDED:
+                self._search_step()
         if acc.all():
             self._gnss_reject_since = None
         elif self._gnss_reject_since is None:
@@ -747,6 +849,11 @@ class Navigator:
     def _aligning_static(self) -> bool:
         if self._stationary is not None:
             return self._stationary
+        gs = self._gnss_speed
+        return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] < self.cfg.init.static_speed_mps
+
+    def _aligning_static_gnss(self) -> bool:
+        """GNSS speed, within the last second, below ``init.static_speed_mps``."""
         gs = self._gnss_speed
         return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] < self.cfg.init.static_speed_mps
 
@@ -815,19 +922,22 @@ class Navigator:
             return False
         return abs((crs - last[1] + math.pi) % (2 * math.pi) - math.pi) < c.course_consistency_deg * DEG
 
-    def _set_heading(self, fix: GnssFix, sd: Array, v_n: Array) -> None:
+    def _set_heading(self, fix: GnssFix, sd: Array, v_n: Array, dpsi: float | None = None) -> None:
         """ALIGNING -> GNSS_AIDED: turn the attitude about the vertical so the vehicle's forward
-        axis points along the GNSS course; position and velocity from the fix."""
-        self._reset_from_fix(fix, sd, v_n, heading=True)
+        axis points along the GNSS course (or by ``dpsi``, the velocity-matching correction, where the
+        mounting is unknown); position and velocity from the fix."""
+        self._reset_from_fix(fix, sd, v_n, heading=True, dpsi=dpsi)
         self._mode = FusionMode.GNSS_AIDED
+        self._milestone("heading")
 
-    def _reset_from_fix(self, fix: GnssFix, sd: Array, v_n: Array | None, heading: bool) -> None:
+    def _reset_from_fix(self, fix: GnssFix, sd: Array, v_n: Array | None, heading: bool, dpsi: float | None = None) -> None:
         st = self._state
         c = self.cfg.init
         e = self._ekf
         C_bn = self._C_bn
         if heading:
-            dpsi = alignment.course(v_n) - alignment.vehicle_heading(self._C_bn, self._C_bv)
+            if dpsi is None:
+                dpsi = alignment.course(v_n) - alignment.vehicle_heading(self._C_bn, self._C_bv)
             R = euler_to_dcm(np.array((0.0, 0.0, dpsi)))
             C_bn = R @ self._C_bn
             # the n-frame attitude error (and with it its correlation with the body-frame biases,
@@ -868,9 +978,11 @@ class Navigator:
     def _reset_to_gnss(self, fix: GnssFix, sd: Array, v_est: Array | None) -> None:
         """Long rejection streak: the filter, not the receiver, is off. Position and velocity from
         GNSS, and the heading from the course when fast enough (a heading error is what usually
-        keeps the innovations out of the gate)."""
+        keeps the innovations out of the gate; not while the mounting is searched: the course then
+        says nothing of the body's heading)."""
         self._health.count("gnss_resets")
-        heading = v_est is not None and math.hypot(v_est[0], v_est[1]) >= self.cfg.init.course_speed_mps
+        heading = (v_est is not None and self._search is None
+                   and math.hypot(v_est[0], v_est[1]) >= self.cfg.init.course_speed_mps)  # fmt: skip
         self._reset_from_fix(fix, sd, v_est, heading)
         mon = self._integrity
         if mon is not None:
@@ -881,6 +993,9 @@ class Navigator:
                 self._integrity_inflate()
 
     def _speed(self, speed: float, sigma: float, source: str) -> None:
+        if self._search is not None:  # the speed is along an axis not known yet
+            self._health.count("speed_mounting_unknown")
+            return
         st = self._state
         v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
         if source == "pseudo":
@@ -968,6 +1083,11 @@ class Navigator:
         t = st.t_s
         cfg = self.cfg
         if self._stationary and cfg.zupt.enabled and not self._contradicted_standstill():
+            if self._noise is not None:
+                if self._aligning_static_gnss():
+                    self._measure_noise(t, w, sample.f_ib_b)
+                else:  # GNSS does not confirm the standstill: this block is not one to measure on
+                    self._noise.end_standstill()
             acc = self._gyro_acc
             acc[0] += w[0]
             acc[1] += w[1]
@@ -995,6 +1115,7 @@ class Navigator:
         elif (
             cfg.nhc.enabled
             and self._mode is not FusionMode.ALIGNING
+            and self._search is None
             and t - self._t_last_nhc >= cfg.nhc.interval_s - 1e-9
         ):
             self._t_last_nhc = t
@@ -1006,6 +1127,29 @@ class Navigator:
                 self._integrity_check(t)
         if self._mode is FusionMode.GNSS_AIDED and t - self._t_last_gnss > cfg.gnss.timeout_s:
             self._mode = FusionMode.DEAD_RECKONING
+        if self._steps % 50 == 0 and "mounting_fine" not in self._milestones and self._search is None:
+            if self._mounting_status(np.sqrt(np.maximum(np.diag(self._ekf.P), 0.0))) == "fine":
+                self._milestone("mounting_fine")
+
+    def _measure_noise(self, t: float, omega_ib_b, f_ib_b) -> None:
+        """A standstill sample to the in-vehicle noise estimate; a larger ARW or VRW than the one in use
+        becomes the process noise (never below the configured one)."""
+        got = self._noise.add(t, omega_ib_b, f_ib_b)
+        if got is None:
+            return
+        arw, vrw = max(got[0], self._arw_vrw[0]), max(got[1], self._arw_vrw[1])
+        if arw <= self._arw_vrw[0] * 1.05 and vrw <= self._arw_vrw[1] * 1.05:
+            return
+        self._arw_vrw = (arw, vrw)
+        self._q[3:6] = (vrw / 60.0) ** 2
+        self._q[6:9] = (arw * DEG / 60.0) ** 2
+        self._held_cache.clear()
+        self._health.count("imu_noise_raised")
+
+    @property
+    def imu_noise(self) -> tuple[float, float]:
+        """(ARW deg/sqrt(h), VRW m/s/sqrt(h)) in use: the configured ones or the larger measured in the car."""
+        return self._arw_vrw
 
     def _contradicted_standstill(self) -> bool:
         """The filter's forward speed is clearly above ``zupt.moving_speed_mps``: the detector's
@@ -1046,7 +1190,8 @@ class Navigator:
         if soft is not None and soft.any() and inflate:
             self._inflate_for(y, H, r, soft, held)
             soft = None  # the components now fit the gate with their own variance
-        dx, nis, acc = self._ekf.update(y, H, r, self._gate, held, soft)
+        gate = self._gate_gnss if kind == "gnss" else self._gate
+        dx, nis, acc = self._ekf.update(y, H, r, gate, held, soft)
         n_acc = int(acc.sum())
         self._last_dx = dx
         self._last_nis = nis
@@ -1059,7 +1204,7 @@ class Navigator:
             streak[acc] = 0
             streak[~acc] += 1
             n_soft = 0
-        self._health.record(kind, self._state.t_s, float(nis.max()), self._gate, len(y), n_acc, n_soft)
+        self._health.record(kind, self._state.t_s, float(nis.max()), gate, len(y), n_acc, n_soft)
         if dx is not None:
             self._feedback(dx)
         return acc
@@ -1122,6 +1267,10 @@ class Navigator:
         while buf and buf[0].t_s < sample.t_s - c.level_window_s:
             buf.popleft()
         moving_v = None
+        aligner = self._in_motion
+        if aligner is not None:
+            w = sample.omega_ib_b
+            aligner.add_imu(sample.t_s, np.array(w) - self._b_g0, np.array(sample.f_ib_b) - self._b_a0)
         while self._events and self._events[0][0] <= sample.t_s:
             t_e, _, kind, payload = heapq.heappop(self._events)
             if kind == "stationary":
@@ -1138,12 +1287,17 @@ class Navigator:
                     if self._course_ok(payload.t_s, v):
                         moving_v = v
                     self._gnss_speed = (payload.t_s, float(np.linalg.norm(v)))
+                    if aligner is not None:
+                        aligner.add_velocity(payload.t_s, v, gravity(payload.lat_rad, payload.h_m))
         span = buf[-1].t_s - buf[0].t_s if buf else 0.0
         if span < 0.9 * c.level_window_s or len(buf) < 5:
             return
         W = np.array([s.omega_ib_b for s in buf])
         A = np.array([s.f_ib_b for s in buf])
         f_mean = A.mean(axis=0)
+        if moving_v is not None and aligner is not None:
+            self._align_in_motion_unmounted(sample, moving_v)
+            return
         if moving_v is not None:
             self._align_in_motion(sample, f_mean, moving_v)
             return
@@ -1181,6 +1335,7 @@ class Navigator:
         pos_sd = np.sqrt(pos_sd**2 + np.array((1.0, 1.0, 0.0)) * (l_n[0] ** 2 + l_n[1] ** 2))
         self._start(sample, llh, np.zeros(3), C_bn, b_g, self._b_a0.copy(), pos_sd, c.velocity_sd_mps,
                     (c.level_sd_deg * DEG, c.level_sd_deg * DEG, 5.0 * DEG), sd_bg, FusionMode.ALIGNING)  # fmt: skip
+        self._milestone("level")
 
     def _initial_position(self) -> Array | None:
         if self._fixes:
@@ -1215,6 +1370,26 @@ class Navigator:
         self._start(sample, llh, v_n.copy(), C_bn, self._b_g0.copy(), self._b_a0.copy(), self._fix_sd_or_default(),
                     c.velocity_sd_mps, (lvl, lvl, c.heading_sd_deg * DEG), self._sd_bg0, FusionMode.GNSS_AIDED)  # fmt: skip
         self._t_last_gnss = sample.t_s
+
+    def _align_in_motion_unmounted(self, sample: ImuSample, v_n: Array) -> None:
+        """Moving, mounting unknown: the body attitude from :class:`odonetd.nav.alignment.InMotionAligner`
+        once it is observable (the vehicle has turned or changed speed); GNSS-aided from there, the
+        mounting searched (:meth:`_search_step`)."""
+        res = self._in_motion.solve()
+        if res is None:
+            return
+        C_bn, _ = res
+        fix = self._fixes[-1]
+        dt = sample.t_s - fix.t_s
+        llh = fix.llh + ekf_dllh(fix.llh, v_n * dt)  # the lever arm is not known in the n frame yet
+        c = self.cfg.init
+        lvl = 2.0 * c.level_sd_deg * DEG
+        pos_sd = np.sqrt(self._fix_sd_or_default() ** 2 + float(self._lever_gnss @ self._lever_gnss))
+        self._start(sample, llh, v_n.copy(), C_bn, self._b_g0.copy(), self._b_a0.copy(), pos_sd, c.velocity_sd_mps,
+                    (lvl, lvl, c.heading_sd_deg * DEG), self._sd_bg0, FusionMode.GNSS_AIDED)  # fmt: skip
+        self._t_last_gnss = sample.t_s
+        self._milestone("level")
+        self._milestone("heading")
 
     def _start(self, sample, llh, v_n, C_bn, b_g, b_a, pos_sd, vel_sd, att_sd, sd_bg, mode) -> None:
         if self._outage_err is not None:  # a restart in an outage: the learned offset, not the outage error

@@ -139,6 +139,14 @@ def orthonormalize(C: Array) -> Array:
     return R
 
 
+def wahba(B: Array) -> Array:
+    """Rotation ``C`` maximising ``trace(C^T B)``, ``B = sum_k w_k a_k b_k^T`` for ``a_k ~ C b_k``
+    (SVD solution of Wahba's problem, Markley 1988)."""
+    u, _, vt = np.linalg.svd(B)
+    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
 def wrap_pi(angle: Array | float) -> Array | float:
     """Wrap an angle (or array of angles) to [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi

@@ -162,12 +162,13 @@ def test_mounting_refined_online(urban, urban_run):
 
 
 def test_health_reports_gating(urban_run):
-    """With correct noise models the 3.84 gate refuses about 5 % of GNSS components; no reset."""
+    """With correct noise models the GNSS gate (5 sigma, NIS 25) refuses almost nothing: the largest
+    GNSS NIS stays below the gate; the NHC components, gated at 3.84, are refused now and then; no reset."""
     h = urban_run.nav.health
     g = h["gnss"]
     frac = g.rejected_components / g.components
-    print(f"\nGNSS components rejected {frac:.3f}, test ratio max {g.test_ratio_max:.2f}")
-    assert 0.01 < frac < 0.10
+    print(f"\nGNSS components rejected {frac:.4f}, test ratio max {g.test_ratio_max:.2f}")
+    assert frac < 0.005 and g.test_ratio_max < 1.0
     assert h.counters["gnss_resets"] == 0
     assert h["nhc"].accepted > 1000 and h["zupt"].accepted > 100
 
