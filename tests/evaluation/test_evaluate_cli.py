@@ -112,7 +112,7 @@ def test_speed_json_keys_and_known_errors(sim_drive, speed_run):
     assert "replaying" in p.stderr  # progress on stderr, the result alone on stdout
     doc = json.loads(p.stdout)  # strict JSON: NaN would not parse as null
     assert set(doc) >= {"drives", "overall"}
-    assert doc["installation"] == "calibrated"
+    assert doc["installation"] == "new"  # the default: a new box, nothing configured or saved
     block = {"samples", "raw", "filtered", "bus", "bins", "zero_velocity"}
     (d,) = doc["drives"]
     assert d["name"] == "sim_short" and set(d) >= block | {"name"}
@@ -198,10 +198,9 @@ def test_outages_json_schedule_and_known_truth_offset(sim_drive, const_model, tm
     assert set(doc) >= {"modes", "reduction_vs_nhc_pct"}
     assert set(doc["modes"]) == {"nhc", "pseudo_odo", "ref_odo"}
     assert set(doc["reduction_vs_nhc_pct"]) == {"pseudo_odo", "ref_odo"}
-    # each sequence's runs have the mounting of a calibration drive with that sequence's fixes (the
-    # shifted ones inside the outages are not among them)
-    assert doc["installation"] == "calibrated"
-    assert doc["drives"][0]["installation"]["mounting_source"].startswith("calibration drive")
+    # by default every run is a new box: no mounting configured (found while driving)
+    assert doc["installation"] == "new"
+    assert doc["drives"][0]["installation"]["mounting_source"].startswith("none: a new box")
     end = load_drive(shifted).t_span_s[1]
     for mode, m in doc["modes"].items():
         assert set(m) >= {"outages", "rms_max_h_err_m", "mean_pct_of_distance", "bus_speed_rmse_in_outages"}

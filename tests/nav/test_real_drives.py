@@ -33,7 +33,9 @@ CLEAN = ("gnssimu_drive0708a", "wid_trial02", "wid_trial08")
 @pytest.fixture(scope="module")
 def all_gnss(drive_paths):
     out = {}
-    for p in drive_paths:
+    # the WID and gnssimu drives these figures are of; the KITTI drives (many under a minute, some
+    # never faster than the offline estimator's 2 m/s) are replayed from nothing by tests/daemon/test_e2e_drives.py
+    for p in [p for p in drive_paths if not p.name.startswith("kitti_")]:
         d = load_drive(p)
         setup = replay.drive_setup(d)
         r = replay.replay_drive(d, setup.cfg, C_bv=setup.C_bv, mounting_sd_rad=setup.mounting_sd_rad, stationary=setup.stationary)
