@@ -89,6 +89,12 @@ _SAT_BITS = (
     | ImuStatus.ACCEL_SAT_X | ImuStatus.ACCEL_SAT_Y | ImuStatus.ACCEL_SAT_Z
 )
 _FAULT_BITS = ImuStatus.GYRO_SELF_TEST_FAIL | ImuStatus.ACCEL_SELF_TEST_FAIL | ImuStatus.SENSOR_ERROR
+# Beyond the range of any MEMS IMU (gyros reach +-4000 deg/s = 70 rad/s, accelerometers +-32 g):
+# a sample past these is no measurement (a firmware fault, values at the link's int32 limits) and
+# is handled as a saturated one: counted (imu.out_of_range), the frames flagged, still integrated
+# (skipping it leaves the filter to bridge a gap, which reads worse than the gated garbage)
+_GYRO_LIMIT_RAD_S = 70.0
+_ACCEL_LIMIT_MPS2 = 400.0
 
 # Decoder counters that are input errors (the rest are informational).
 _IMU_ERRORS = ("bad_checksum", "bad_length", "unknown_type", "bad_version", "duplicate", "out_of_order",
@@ -210,6 +216,7 @@ class _Counters:
     prev_raw: np.ndarray | None = None  # last IMU sample (6 values), for the stuck-axis test
     same_run: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=int))  # repeats per axis
     wheel_line_t: float = -math.inf  # time of the wheel line's last measurement
+    fix_implausible_t: float | None = None  # time of the last fix refused as implausible (gnss.fix.implausible)
 
 
 class ProcessingCore:
@@ -368,7 +375,10 @@ class ProcessingCore:
             self._c.pvt_rx[msg.iTOW] = (t_rx, bool(msg.validTime and msg.fullyResolved))
             if len(self._c.pvt_rx) > 16:
                 self._c.pvt_rx.pop(next(iter(self._c.pvt_rx)))
+        n_refused = self.fixes.counters.implausible
         fix = self.fixes.push(msg)
+        if self.fixes.counters.implausible != n_refused:
+            self._c.fix_implausible_t = self._c.last_imu_t  # the receiver sends fixes no car can have
         if fix is not None:
             self.feed_fix(fix, t_rx)
 
@@ -480,6 +490,9 @@ class ProcessingCore:
             if self.pseudo is not None:
                 self.pseudo.push(t, omega, f)  # counted and resets its window
             return self._outputs(t, tstate, None)
+        if np.any(np.abs(omega) > _GYRO_LIMIT_RAD_S) or np.any(np.abs(f) > _ACCEL_LIMIT_MPS2):
+            self.health.count("imu.out_of_range")
+            c.fault_until = t + cfg.core.fault_hold_s
         raw = np.concatenate([omega, f])
         if c.prev_raw is not None:
             c.same_run = np.where(raw == c.prev_raw, c.same_run + 1, 0)
@@ -618,7 +631,11 @@ class ProcessingCore:
 
     def _gnss_disagrees(self, t: float, sol: NavSolution) -> bool:
         """Usable fixes keep arriving but the filter has taken none for a while: the filter and GNSS
-        disagree (an IMU fault, a GNSS jump), which is not an outage: the speed is flagged degraded."""
+        disagree (an IMU fault, a GNSS jump), which is not an outage: the speed is flagged degraded.
+        So is a receiver whose fixes were refused as implausible within the last second."""
+        refused = self._c.fix_implausible_t
+        if refused is not None and 0.0 <= t - refused <= 1.0:
+            return True
         fix = self._c.last_fix
         if fix is None or t - fix.t_s > 1.0 or sol.time_since_gnss_s <= self.cfg.core.gnss_disagree_s:
             return False
@@ -660,7 +677,8 @@ class ProcessingCore:
         n = sum(getattr(lc, k) for k in _IMU_ERRORS) + sum(getattr(uc, k) for k in _UBX_ERRORS)
         tc = self.time.counters
         n += tc["fw_time_backwards"] + tc["fw_time_leaps"]
-        return (n + self.health.get("imu.non_finite") + self.health.get("imu.time_not_increasing")
+        return (n + self.health.get("imu.non_finite") + self.health.get("imu.out_of_range")
+                + self.health.get("imu.time_not_increasing")
                 + self.health.get("imu.stuck_axis") + self.health.get("gnss.fix_duplicate")
                 + self.health.get("gnss.fix_time_backwards"))
 

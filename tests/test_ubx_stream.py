@@ -276,10 +276,10 @@ fix_types = st.sampled_from([t for t in FixType if t != FixType.NONE])
 fixes = st.builds(
     _fix,
     t_s=st.floats(1e9, 2e9),
-    lat_rad=st.floats(-89.9, 89.9).map(math.radians),
+    lat_rad=st.floats(-89.9, 89.9).filter(lambda d: abs(d) > 1e-5).map(math.radians),  # FixScreen: not 0/0
     lon_rad=st.floats(-179.9, 179.9).map(math.radians),
     h_m=st.floats(-500.0, 9000.0),
-    sd_ned_m=st.tuples(st.floats(0.001, 50), st.floats(0.001, 50), st.floats(0.001, 50)).map(np.array),
+    sd_ned_m=st.tuples(st.floats(0.005, 50), st.floats(0.005, 50), st.floats(0.005, 50)).map(np.array),  # FixScreen: >= 5 mm
     v_n=st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.floats(-10, 10)).map(np.array),
     sd_v_mps=st.floats(0.001, 5.0),
     fix_type=fix_types,

@@ -36,7 +36,10 @@ Decisions:
 - Fix type: fixType 1 = DEAD_RECKONING; 2/3/4 = SINGLE, DGNSS with diffSoln,
   RTK_FLOAT/RTK_FIXED with carrSoln 1/2. Refused: gnssFixOK false, fixType 0 or 5 (no
   position), invalidLlh, and absurd values (latitude/longitude out of range, height outside
-  -1000..20000 m, speed above 600 m/s, hAcc or vAcc of 0).
+  -1000..20000 m, speed above 600 m/s, hAcc or vAcc of 0). Then the vehicle plausibility screen
+  (:class:`odonetd.gnss.fix.FixScreen`: speed, height, standard deviations, lat/lon 0/0, a jump
+  the car cannot have made since the last fix taken) refuses and counts by reason
+  (``implausible`` in all).
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from pyubx2 import GET, UBXMessage
 
-from odonetd.gnss.fix import FixType, GnssFix
+from odonetd.gnss.fix import FixScreen, FixType, GnssFix
 
 __all__ = [
     "GPS_EPOCH",
@@ -85,6 +88,14 @@ class FixCounters:
     invalid_llh: int = 0  # refused: invalidLlh set
     no_time: int = 0  # refused: no GPS week known
     absurd: int = 0  # refused: values out of physical range
+    # refused by the vehicle plausibility screen (odonetd.gnss.fix.FixScreen), in all and by reason
+    implausible: int = 0
+    implausible_speed: int = 0
+    implausible_height: int = 0
+    implausible_sd: int = 0
+    implausible_jump: int = 0
+    null_island: int = 0
+    jumps_followed: int = 0  # a new position confirmed by the fixes after it (not a refusal)
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -126,6 +137,7 @@ class UbxFixAssembler:
         self._hp_in_stream = False
         self._leap_s = DEFAULT_LEAP_S
         self._ref_t: float | None = None  # GPS seconds of the latest known-week instant
+        self.screen = FixScreen()
 
     @property
     def leap_s(self) -> int:
@@ -184,6 +196,12 @@ class UbxFixAssembler:
         fix = fix_from_pvt(pvt, hp, leap_s=self._leap_s, ref_t=self._ref_t, counters=self.counters)
         if fix is not None:
             self._ref_t = fix.t_s
+            why = self.screen.check(fix)
+            self.counters.jumps_followed = self.screen.jumps_followed
+            if why is not None:
+                self.counters.implausible += 1
+                setattr(self.counters, why, getattr(self.counters, why) + 1)
+                return None
             self.counters.fixes += 1
         return fix
 

@@ -64,7 +64,7 @@ def faults_table():
                     sim={"imu_errors": fi.consumer_imu(faults=(ImuFault("bias_step", "gyro", 2, 32.0,
                                                                         value=float(np.radians(0.5))),))},
                     detect_s=10.0, until_s=56.0),
-        SensorFault("GNSS jump 50 m", "fixes 50 m north of the truth for 6 s", 32.0, 38.0, ("nav.gated.gnss",),
+        SensorFault("GNSS jump 50 m", "fixes 50 m north of the truth for 6 s", 32.0, 38.0, ("gnss.fix.implausible_jump", "nav.gated.gnss"),
                     sim={"gnss_cfg": GnssConfig(jumps=((32.0, 38.0, (50.0, 0.0, 0.0)),))}, until_s=46.0),
         SensorFault("RTK fixed -> float -> single", "float for 6 s (sd 0.25 m), then single for 6 s (sd 1.5 m)",
                     32.0, 44.0, ("nav.gnss_sd_too_large",),
