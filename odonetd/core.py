@@ -216,7 +216,7 @@ class _Counters:
     prev_raw: np.ndarray | None = None  # last IMU sample (6 values), for the stuck-axis test
     same_run: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=int))  # repeats per axis
     wheel_line_t: float = -math.inf  # time of the wheel line's last measurement
-    fix_implausible_t: float | None = None  # time of the last fix refused as implausible (gnss.fix.implausible)
+    fix_refused_t: float | None = None  # time of the last fix refused as implausible or for its time label
 
 
 class ProcessingCore:
@@ -378,7 +378,7 @@ class ProcessingCore:
         n_refused = self.fixes.counters.implausible
         fix = self.fixes.push(msg)
         if self.fixes.counters.implausible != n_refused:
-            self._c.fix_implausible_t = self._c.last_imu_t  # the receiver sends fixes no car can have
+            self._c.fix_refused_t = self._c.last_imu_t  # the receiver sends fixes no car can have
         if fix is not None:
             self.feed_fix(fix, t_rx)
 
@@ -413,6 +413,7 @@ class ProcessingCore:
             self._time_events(t_rx)
             if not label_ok:  # its time disagrees with the PPS-disciplined clock (time.gnss_label_rejected)
                 self.health.count("gnss.fix_time_mismatch")
+                c.fix_refused_t = c.last_imu_t  # a receiver with a wrong clock: flagged as implausible fixes are
                 return
         c.last_fix = fix
         if not self.nav_running:
@@ -632,8 +633,9 @@ class ProcessingCore:
     def _gnss_disagrees(self, t: float, sol: NavSolution) -> bool:
         """Usable fixes keep arriving but the filter has taken none for a while: the filter and GNSS
         disagree (an IMU fault, a GNSS jump), which is not an outage: the speed is flagged degraded.
-        So is a receiver whose fixes were refused as implausible within the last second."""
-        refused = self._c.fix_implausible_t
+        So is a receiver whose fixes were refused within the last second as implausible
+        (gnss.fix.implausible) or for a time label the PPS-disciplined clock contradicts."""
+        refused = self._c.fix_refused_t
         if refused is not None and 0.0 <= t - refused <= 1.0:
             return True
         fix = self._c.last_fix

@@ -6,8 +6,9 @@ the drive's own fixes are replaced by absurd ones, encoded as UBX by the project
 checksums, wrong values), and its IMU frames by hostile ones (right CRCs): the windows and what
 each holds are :mod:`faults.core_fuzz`'s. The same drive runs clean beside it. Asserted: no
 exception; the speed frames keep coming (one per IMU sample in every window); every absurd fix
-refused (none taken by the navigator inside its window, each counted by reason), the bus speed
-back within 0.5 m/s of the reference within seconds of the clean fixes. The counts are printed.
+refused (none taken by the navigator inside its window, each counted by reason); no frame more
+than 0.5 m/s off without a flag (beyond the clean run's); the bus speed back within 0.5 m/s of the
+reference within seconds of the clean fixes. The counts are printed.
 """
 
 from __future__ import annotations
@@ -96,6 +97,15 @@ def test_the_bus_speed_is_back_within_seconds_of_clean_fixes(reports):
         if w.name == "imu: firmware time +10 s":
             continue  # test_a_firmware_time_leap_costs_a_restart_and_the_samples_until_its_time
         assert w.recovery_s is not None and w.recovery_s <= 10.0, (w.name, w.recovery_s)
+
+
+def test_no_frame_claims_a_wrong_speed_without_a_flag(reports):
+    """Frames valid and not degraded but more than 0.5 m/s off the reference, in each window and the
+    clean input after it: no more than the clean run has there (a receiver with a wrong clock is
+    flagged like one sending implausible fixes, not left to look like an outage)."""
+    for rep in reports:
+        for w in rep.windows:
+            assert w.silent_wrong <= w.clean_silent_wrong, (w.name, w.silent_wrong, w.clean_silent_wrong)
 
 
 def test_hostile_imu_samples_are_counted(reports):
