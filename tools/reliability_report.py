@@ -12,6 +12,10 @@ What runs (the same harnesses as tests/reliability/, :mod:`faults`):
 - power cuts: SIGKILL at random moments while recording (``--power-cuts``, default 20);
 - fuzzing: random and mutated inputs to the IMU decoder, the UBX path and the config loader
   (``--fuzz`` inputs each, default 1000), plus the corpus in tests/reliability/corpus/;
+- a host stall: ``odonetd run`` stopped with SIGSTOP for 2 s under real-time input
+  (:mod:`faults.host_stall`);
+- hostile values through the whole core on a real drive (:mod:`faults.core_fuzz`, the shipped
+  model; only where ../shared/data/drives/gnssimu_drive0708a is there);
 - the last soak (``tools/soak.py``) from its JSON file, when there is one.
 
 Each row says what was tried (fault, rate or count, duration) and what happened (counted,
@@ -203,9 +207,50 @@ def soak_rows(path: Path):
              f"{'PASS' if r['ok'] else 'FAIL'}: RSS {r['rss_mib_after_1min']} -> {r['rss_mib_end']} MiB "
              f"(growth {r['rss_growth_mib']} MiB, bound {r['rss_growth_bound_mib']}); speed frames "
              f"{min(r['speed_rate_per_min_hz'], default=0):.2f}-{max(r['speed_rate_per_min_hz'], default=0):.2f} Hz per minute "
-             f"(drift {100 * r['rate_drift']:.2f} %, bound {100 * r['rate_drift_bound']:g} %); watchdog misses "
+             f"(drift {100 * r['rate_drift']:.2f} %, bound {100 * r['rate_drift_bound']:g} %"
+             + (f"; RSS slope {r['rss_slope_mib_per_h']} MiB/h, rate trend {r['rate_trend_hz_per_h']} Hz/h"
+                if "rss_slope_mib_per_h" in r else "") + "); watchdog misses "
              f"{r['watchdog_misses']} (largest gap {r['watchdog_max_gap_s']} s); CPU {r['cpu_pct_mean']} % mean; "
              f"input errors {r.get('input_errors')}")]
+
+
+def stall_rows(work, model, records, log):
+    from faults.host_stall import run_host_stall
+
+    log("host stall: SIGSTOP for 2 s")
+    r = run_host_stall(work / "stall", model, records, stall_s=2.0)
+    c = r.counters
+    lost = r.lost_bytes()
+    return [("host stall", "odonetd run stopped (SIGSTOP) for 2 s under real-time input, then SIGCONT", "2 s",
+             f"time.host_stalls {c.get('time.host_stalls', 0)}, time.fw_resets {c.get('time.fw_resets', 0)}, "
+             f"nav restarts {r.metrics.get('nav_restarts')}, time.pps_paired_by_fit {c.get('time.pps_paired_by_fit', 0)}; "
+             f"recorded input lost {lost['imu']} + {lost['gnss']} bytes (IMU + GNSS); "
+             f"replay exit {r.replay_rc}; daemon exit {r.exit_status} on SIGTERM")]
+
+
+def core_fuzz_rows(log):
+    from faults.core_fuzz import GNSS_FAULTS, IMU_FAULTS, run_core_fuzz
+
+    drive = REPO.parent / "shared" / "data" / "drives" / "gnssimu_drive0708a"
+    if not (drive / "imu.csv").is_file():
+        return [("fuzz: whole core", f"not run ({drive} is not here)", "-", "-")]
+    from odonetd.config import config_from_mapping
+    from odonetd.core import load_model
+
+    cfg = config_from_mapping({"nav": {"imu": {"sample_convention": "average"}}})
+    model = load_model(cfg)
+    rows = []
+    for kinds, gap in ((list(GNSS_FAULTS), 6.0), (list(IMU_FAULTS), 12.0)):
+        log(f"core fuzz: {len(kinds)} windows on {drive.name}")
+        rep = run_core_fuzz(drive, cfg, model, kinds=kinds, gap_s=gap, horizon_s=gap)
+        for w in rep.windows:
+            taken = f"fixes {w.fixes_offered}, the filter took {w.fixes_taken}; " if w.fixes_offered else ""
+            counted = ", ".join(f"{k} {v}" for k, v in sorted(w.counters.items()))
+            rows.append((f"fuzz: {w.name}", f"well-formed input with that value, {drive.name}", f"{w.t1 - w.t0:.0f} s",
+                         f"{taken}{counted or 'nothing counted'}; speed frames {w.speed_frames}; valid+not degraded "
+                         f"> 0.5 m/s off {w.silent_wrong} (clean run {w.clean_silent_wrong}); bus speed back in "
+                         f"{_s(w.recovery_s)}; exceptions {rep.exceptions} in {rep.inputs} inputs"))
+    return rows
 
 
 def markdown(rows) -> str:
@@ -220,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--power-cuts", type=int, default=20)
     ap.add_argument("--fuzz", type=int, default=1000, help="random inputs per fuzz target")
     ap.add_argument("--soak-json", type=Path, default=SOAK_JSON)
-    ap.add_argument("--only", nargs="*", choices=["serial", "can", "sensor", "power", "fuzz", "soak"])
+    ap.add_argument("--only", nargs="*", choices=["serial", "can", "sensor", "power", "stall", "fuzz", "corefuzz", "soak"])
     ap.add_argument("--out", type=Path, help="also write the Markdown here")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
@@ -236,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     model = standin_model(work / "model")
     drive, _ = fi.simulate_drive(work / "drive")
     records = fi.records_of(drive)
-    only = set(a.only or ["serial", "can", "sensor", "power", "fuzz", "soak"])
+    only = set(a.only or ["serial", "can", "sensor", "power", "stall", "fuzz", "corefuzz", "soak"])
     rows = []
     if "serial" in only:
         rows += serial_rows(work, model, records, log)
@@ -246,8 +291,12 @@ def main(argv: list[str] | None = None) -> int:
         rows += sensor_rows(work / "sensor", model, log)
     if "power" in only:
         rows += power_rows(work, model, records, a.power_cuts, log)
+    if "stall" in only:
+        rows += stall_rows(work, model, records, log)
     if "fuzz" in only:
         rows += fuzz_rows(a.fuzz, log)
+    if "corefuzz" in only:
+        rows += core_fuzz_rows(log)
     if "soak" in only:
         rows += soak_rows(a.soak_json)
     text = (markdown(rows) + f"\n\nProduced by `tools/reliability_report.py` in {time.monotonic() - t0:.0f} s "
