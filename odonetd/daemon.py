@@ -124,6 +124,8 @@ class Daemon:
         self._window_errors: dict[str, int] = {}
         self._window_ticks_ok = 0
         self._last_input_mono = self.started_mono
+        self._ready_sent = False  # READY=1 went out
+        self._status_sent = ""  # the last STATUS= that went out
 
     # -- start-up ------------------------------------------------------------------------------
     def prepare(self) -> None:
@@ -288,12 +290,14 @@ class Daemon:
         self._window_ticks_ok = 0
         if not self.ready.is_set():
             return verdict
-        if self.health.set_state("pipeline", verdict, detail,
-                                 level=logging.INFO if verdict == RUNNING else logging.WARNING):
-            if verdict == NO_INPUT:
-                self.notifier.notify(STATUS=f"running, no input: {detail}")
-            elif verdict == RUNNING and self.ready.is_set():
-                self.notifier.notify(STATUS="running")
+        self.health.set_state("pipeline", verdict, detail, level=logging.INFO if verdict == RUNNING else logging.WARNING)
+        # STATUS= follows once READY=1 is out (a STATUS before it would read as the start's answer)
+        want = f"running, no input on {', '.join(self.inputs)}" if verdict == NO_INPUT else None
+        if want is None and self._status_sent.startswith("running, no input"):
+            want = "running"
+        if self._ready_sent and want is not None and want != self._status_sent:
+            if self.notifier.notify(STATUS=want):
+                self._status_sent = want
         return verdict
 
     async def _every(self, period_s: float, fn, *, thread: bool = False) -> None:
@@ -451,6 +455,8 @@ class Daemon:
         # READY=1 is one datagram: one that could not be sent (the manager's queue full, its socket
         # not there yet) would leave systemd waiting until TimeoutStartSec kills the service; retry
         for k in range(READY_RETRIES):
+            if sent:
+                self._ready_sent, self._status_sent = True, status
             if sent or not self.notifier.enabled:
                 return
             self.health.count("notify.ready_failed")
@@ -458,6 +464,8 @@ class Daemon:
                 log.warning("READY=1 not sent (%s): retrying every %g s", self.notifier.last_error, READY_RETRY_S)
             await asyncio.sleep(READY_RETRY_S)
             sent = self.notifier.ready(status)
+        if sent:
+            self._ready_sent, self._status_sent = True, status
         if not sent and self.notifier.enabled:
             self.health.count("notify.ready_failed")
             log.error("READY=1 not sent after %d retries (%s)", READY_RETRIES, self.notifier.last_error)
