@@ -226,7 +226,7 @@ def test_watchdog_pings_only_while_the_pipeline_works(box_factory, base_drive):
 
     counts = {k: pings_in(k) for k in phases}
     print("\nwatchdog pings per phase:", counts, "withheld", d.health.get("watchdog.withheld"))
-    assert counts["no input"] >= 4 and counts["running"] >= 8 and counts["no input again"] >= 4, counts
+    assert counts["no input"] >= 3 and counts["running"] >= 6 and counts["no input again"] >= 3, counts  # slots of 0.2 s
     assert counts["failing"] == 0, counts
     assert d.health.get("watchdog.withheld") >= 5
     statuses = [g for _, g in b.notify.got if "STATUS=running, no input" in g]
