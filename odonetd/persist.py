@@ -49,10 +49,12 @@ STATE_RANGES: dict[str, tuple[float, float, str, bool]] = {
     "accel_bias_sd_mps2": (0.0, 2.0, "m/s^2", False),
     "mounting_euler_rad": (-2 * math.pi, 2 * math.pi, "rad", False),
     "mounting_sd_rad": (0.0, math.pi, "rad", False),
-    "odo_scale": (-0.5, 0.5, "", False),  # the scale error: the speed is (1 + odo_scale) x the measurement
-    "odo_scale_sd": (0.0, 1.0, "", False),
-    "odo_offset_mps": (-2.0, 2.0, "m/s", False),
-    "odo_offset_sd_mps": (0.0, 2.0, "m/s", False),
+    # the pseudo-odometer reads (1 + odo_scale) x the speed + odo_offset: from 5 % to 10 times the speed
+    # (a poor network on an unknown car reads 40 % of it), never of the other sign
+    "odo_scale": (-0.95, 9.0, "", False),
+    "odo_scale_sd": (0.0, 10.0, "", False),
+    "odo_offset_mps": (-10.0, 10.0, "m/s", False),
+    "odo_offset_sd_mps": (0.0, 10.0, "m/s", False),
     "wheel_line_k_hz_per_mps": (0.0, 10.0, "Hz/(m/s)", True),  # speed.wheel_line.k_hz_per_mps's range
     "wheel_line_channel_weights": (0.0, 1.0, "", True),
 }
