@@ -80,7 +80,9 @@ class ForwardAxisSearch:
     def add(self, t_s: float, v_n: Array, C_bn: Array, turn_rate_rad_s: float) -> FoundMounting | None:
         """One epoch of the filter's velocity and attitude; the mounting once found, else None."""
         speed = float(np.linalg.norm(v_n))
-        if speed < self.min_speed_mps or abs(turn_rate_rad_s) > self.max_turn_rad_s:
+        # a non-finite epoch (a diverged filter) would stay in the sums and poison every later one
+        if not (math.isfinite(speed) and speed >= self.min_speed_mps and abs(turn_rate_rad_s) <= self.max_turn_rad_s
+                and np.all(np.isfinite(C_bn))):  # fmt: skip
             return None
         self._u.append(C_bn.T @ (np.asarray(v_n, dtype=float) / speed))
         self._d += C_bn[2, :]  # C_bn^T e_down

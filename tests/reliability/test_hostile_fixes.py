@@ -6,8 +6,7 @@ tests/reliability/test_core_fuzz.py made the filter's velocity non-finite, so th
 here directly): a NaN velocity passes the search's speed test (``nan < min_speed`` is False), its
 unit vector of NaN goes into the sums for good, every later epoch then finds no forward sample and
 divides by ``sqrt(0)``: ZeroDivisionError at ``spread / math.sqrt(int(fwd.sum()))``, raised from
-the navigator's GNSS update on every fix from then on. The fix belongs in the navigator: refuse a
-non-finite epoch.
+the navigator's GNSS update on every fix from then on (before the search refused non-finite epochs).
 """
 
 from __future__ import annotations
@@ -20,7 +19,6 @@ import pytest
 from odonetd.nav.mount_search import ForwardAxisSearch
 
 
-@pytest.mark.xfail(strict=False, reason="navigator fix pending")
 @pytest.mark.parametrize("bad", [np.array([math.nan, 0.0, 0.0]), np.array([math.inf, 0.0, 0.0])], ids=["nan", "inf"])
 def test_a_non_finite_velocity_epoch_is_refused_and_the_search_still_finds_the_axis(bad):
     s = ForwardAxisSearch(min_speed_mps=2.0, max_turn_rad_s=0.2, min_time_s=1.0, max_spread_rad=0.2)
