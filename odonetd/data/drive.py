@@ -33,9 +33,10 @@ FIX_RTK_FLOAT = 2
 FIX_SINGLE = 5
 
 
-# Gaps up to this long are bridged by odonetd.speed.cleaning.resample (its max_gap_s: an output
-# instant within 0.05 s of an input sample is interpolated), longer ones cut the 50 Hz series.
-BRIDGE_MAX_S = 0.1
+# Gaps up to this long are bridged by odonetd.speed.cleaning.resample: its kernel (cut-off 20 Hz)
+# still covers half its weight across a gap narrower than its main lobe (+-25 ms); across a wider
+# one the instants are nan, and the gap cuts the 50 Hz series.
+BRIDGE_MAX_S = 0.03
 # An IMU interval counts as a gap when it is longer than this many nominal sample periods.
 GAP_PERIODS = 1.5
 
@@ -56,7 +57,7 @@ class LoadReport:
     @property
     def bridged(self) -> int:
         """IMU gaps the resampler bridges (up to :data:`BRIDGE_MAX_S`)."""
-        return sum(1 for _, g in self.imu_gaps if g <= BRIDGE_MAX_S)
+        return sum(1 for _, g in self.imu_gaps if g <= BRIDGE_MAX_S + 1e-6)  # stamps in floating point
 
     @property
     def cuts(self) -> int:

@@ -77,7 +77,8 @@ def resample(
     sample is ``sum_k h(t - t_k) x_k / sum_k h(t - t_k)`` with ``h`` the Blackman-windowed sinc
     of cut-off ``cutoff_hz`` (default ``0.4 * rate_hz``): anti-aliasing and interpolation in one
     step, exact for any input rate and tolerant of jittered stamps. Output instants within
-    ``max_gap_s`` of no input sample (a gap in the recording) are ``nan``.
+    ``max_gap_s`` of no input sample (a gap in the recording), or whose kernel covers input for
+    less than half its integral (the edge of a gap), are ``nan``.
     Returns ``(t_out, x_out)``.
     """
     t_s = np.asarray(t_s, dtype=float)
@@ -114,7 +115,12 @@ def resample(
     w = _blackman_sinc(t_s[idx] - t_out[:, None], cutoff_hz, half_s) * span[idx]
     w[~valid] = 0.0
     den = w.sum(axis=1)
-    den[den == 0.0] = np.nan
+    # the kernel's full integral: an instant at the edge of a gap sees only part of it, and where
+    # that part is small (the side lobes left alone) the normalisation blows the sum up (hundreds of
+    # m/s^2 from a 9.8 m/s^2 signal): such instants are gaps too
+    grid = np.linspace(-half_s, half_s, 2001)
+    full = float(np.sum(_blackman_sinc(grid, cutoff_hz, half_s)) * (grid[1] - grid[0]))
+    den[den < 0.5 * full] = np.nan
     out = np.einsum("ok,okc->oc", w, x[idx]) / den[:, None]
     # gaps: no input sample within max_gap_s of the output instant
     j = np.clip(np.searchsorted(t_s, t_out), 1, t_s.size - 1)

@@ -31,18 +31,18 @@ def test_repeated_blocks_and_gaps_are_dropped_counted_and_listed(tmp_path):
     t = list(np.arange(0.0, 5.0, 0.01))
     t = t[:200] + list(np.array(t[195:201]) - 0.05) + t[200:]  # a block of 6 re-sent 50 ms early
     t = [x for x in t if not 3.0 < x < 3.3]  # a 0.3 s gap
-    t = [x for x in t if not 4.0 < x < 4.05]  # a 0.05 s gap (4 samples missing at 100 Hz)
+    t = [x for x in t if not 4.0 < x < 4.03]  # a 0.03 s gap (2 samples missing at 100 Hz)
     d = load_drive(_write(tmp_path / "d", np.array(t)))
     assert np.all(np.diff(d.imu.t_s) > 0)
     assert d.report.dropped_rows == {"imu.csv": 6, "gnss.csv": 1, "speed_ref.csv": 0}
     gaps = [(round(a, 2), round(g, 2)) for a, g in d.report.imu_gaps]
-    assert gaps == [(3.0, 0.3), (4.0, 0.05)]
+    assert gaps == [(3.0, 0.3), (4.0, 0.03)]
     assert (d.report.bridged, d.report.cuts) == (1, 1)
     # the rule as the resampler applies it: the bridged gap is interpolated, the cut is not
     t50, x50 = resample(d.imu.t_s, d.imu.f_ib_b)
     nan_t = t50[~np.all(np.isfinite(x50), axis=1)]
-    assert nan_t.size and np.all((nan_t > 3.0) & (nan_t < 3.3))
-    assert BRIDGE_MAX_S >= 0.05
+    assert nan_t.size and np.all((nan_t > 2.95) & (nan_t < 3.35))  # the cut and its edges
+    assert BRIDGE_MAX_S >= 0.03
 
 
 def test_a_meta_file_with_colons_in_free_text_is_read_line_by_line(tmp_path):

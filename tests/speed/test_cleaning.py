@@ -143,3 +143,22 @@ def test_reference_spikes_are_cleaned(drives_dir):
     v[50:54] = 9.0  # a 0.8 s plateau from one position jump
     c, rej = clean_reference(tt, v)
     assert rej[50:54].all() and np.allclose(c, 5.0)
+
+
+def test_a_gap_wider_than_the_kernels_main_lobe_gives_nan_not_a_blown_up_sum():
+    """At the edge of a gap the windowed sinc sees only part of its weight; where that part is
+    small, the normalised sum blows up (a KITTI cut gave 500 m/s^2 from a 10 m/s^2 signal, and the
+    navigator integrated it; here a 0.31 s gap gave 2.4 m/s^2 of error on a 1 m/s^2 sine). Such
+    instants are nan now; beside a gap what is left is the kernel's one-sided edge bias, below half
+    the sine's amplitude."""
+    from odonetd.speed.cleaning import resample
+
+    t = np.arange(0.0, 10.0, 0.01)
+    x = 9.8 + np.sin(2 * np.pi * 1.5 * t)
+    for gap in (0.04, 0.07, 0.13, 0.31):
+        keep = (t < 5.0) | (t >= 5.0 + gap)
+        t_out, y = resample(t[keep], x[keep])
+        ok = np.isfinite(y)
+        assert (~ok).any() and np.all(np.abs(t_out[~ok] - 5.0 - 0.5 * gap) < 0.5 * gap + 0.05)
+        inner = ok & (t_out > 0.2) & (t_out < 9.8)  # the record's own ends aside
+        assert np.all(np.abs(y[inner] - (9.8 + np.sin(2 * np.pi * 1.5 * t_out[inner]))) < 0.6), gap
