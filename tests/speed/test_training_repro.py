@@ -2,7 +2,7 @@
 
 The fast test trains a small configuration twice on one real drive and requires identical
 weights and metrics. Re-training the committed model (about 2-5 min on 2 shared cores) and
-comparing with its card within ``validation.repro_tolerance_mps`` runs when ODONET_SLOW=1; it holds
+comparing with its card within ``validation.repro_tolerance_mps`` runs when ODONETD_SLOW=1; it holds
 on the machine that trained the model: torch's CPU kernels may take other paths on another processor,
 and on another machine the same seed gave another model (models/README.md has the figures).
 """
@@ -33,7 +33,7 @@ def test_same_seed_same_model(car2_clean):
     assert c.history != a.history  # the seed matters (the test can fail)
 
 
-@pytest.mark.skipif(os.environ.get("ODONET_SLOW") != "1", reason="re-training the committed model takes minutes: set ODONET_SLOW=1")
+@pytest.mark.skipif(os.environ.get("ODONETD_SLOW") != "1", reason="re-training the committed model takes minutes: set ODONETD_SLOW=1")
 def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_dir):
     card = json.loads(committed_model[1].read_text())
     tol = card["validation"]["repro_tolerance_mps"]
