@@ -697,11 +697,6 @@ class Navigator:
         _, q = self._held()
         var = q * dt
         var[0:3] = (self._state.v_n ** 2 + 1.0) * dt * dt
-        # the velocity is held over the gap: it misses the acceleration of the gap (the last sample's,
-        # f_n + g_n, plus 1 m/s^2 for its change), as the position misses v dt (plus 1 m/s)
-        st = self._state
-        a_n = self._C_bn @ (np.asarray(self._imu_prev.f_ib_b) - st.b_a) + np.array((0.0, 0.0, gravity(float(st.llh[0]), float(st.llh[2]))))
-        var[3:6] = var[3:6] + ((np.abs(a_n) + 1.0) * dt) ** 2
         self._ekf.add_noise(var)
         d_ned = self._state.v_n * dt
         self._state = self._state.replace(t_s=sample.t_s, llh=self._state.llh + ekf_dllh(self._state.llh, d_ned))
