@@ -360,6 +360,11 @@ class Navigator:
             self._bridge_gap(sample)
         else:
             self._advance(sample)
+        if self._mode is FusionMode.ALIGNING and self._in_motion is not None:
+            st = self._state
+            w, f = sample.omega_ib_b, sample.f_ib_b
+            self._in_motion.add_imu(sample.t_s, np.array((w[0] - st.b_g[0], w[1] - st.b_g[1], w[2] - st.b_g[2])),
+                                    np.array((f[0] - st.b_a[0], f[1] - st.b_a[1], f[2] - st.b_a[2])))  # fmt: skip
         self._sample_updates(sample)
 
     def add_gnss(self, fix: GnssFix) -> None:
@@ -592,6 +597,20 @@ class Navigator:
         self._mount_found = True
         self._milestone("mounting_coarse")
 
+    def _heading_in_motion(self, fix: GnssFix, v_gnss: Array) -> float | None:
+        """ALIGNING, mounting unknown: the heading correction from the in-motion alignment running
+        beside the coasting INS (:class:`odonetd.nav.alignment.InMotionAligner`, fed since levelling),
+        once it is observable; the INS keeps its own (ZUPT-levelled) tilt."""
+        aligner = self._in_motion
+        if aligner is None:
+            return None
+        aligner.add_velocity(fix.t_s, v_gnss, gravity(fix.lat_rad, fix.h_m))
+        res = aligner.solve()
+        if res is None:
+            return None
+        R = res[0] @ self._C_bn.T
+        return math.atan2(float(R[1, 0]), float(R[0, 0]))
+
     def _heading_by_velocity(self, v_gnss: Array) -> float | None:
         """ALIGNING, mounting unknown: the heading correction that turns the coasting INS's velocity
         onto the GNSS one (:func:`odonetd.nav.alignment.heading_offset`), once fast enough and consistent."""
@@ -763,6 +782,8 @@ class Navigator:
         if self._mode is FusionMode.ALIGNING and v_est is not None:
             if self._search is not None:  # the course says nothing of the body's heading: match velocities
                 dpsi = self._heading_by_velocity(v_est)
+                if dpsi is None:  # the coasting INS drifted (a long slow start): the in-motion alignment
+                    dpsi = self._heading_in_motion(fix, v_est)
                 if dpsi is not None:
                     self._set_heading(fix, sd, v_est, dpsi)
                     return
