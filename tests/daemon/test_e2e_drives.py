@@ -43,9 +43,7 @@ _KITTI = "KITTI, started in motion: GNSS-aided share below 90 % after the first 
 KNOWN_MISSES = {
     "kitti_0926_0022": _KITTI, "kitti_0929_0071": _KITTI, "kitti_0930_0033": _KITTI,
     "kitti_0926_0087": "KITTI, started in motion on a straight road: heading found only at 67 s, frames invalid till then",
-    "kitti_0926_0117": "KITTI: GNSS-aided 59 % after the first minute",
     "kitti_0930_0028": "KITTI: bus speed RMSE 0.40 m/s after the first minute, GNSS-aided 76 %",
-    "wid_trial03": "heading found only at 94 s: bus speed RMSE 1.38 m/s after the first minute, 47 % of the fixes used",
     "wid_trial06": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.33 m/s; mounting stays coarse",
     "wid_trial07": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.32 m/s",
 }  # fmt: skip
