@@ -251,25 +251,16 @@ nav:
     # GNSS to the pseudo-odometer ('always'), use the network speed as it is ('never'), or apply
     # them only while they have predicted the network's error better than no calibration, tested
     # with the calibration of calibration_check_lag_s earlier ('auto',
-    # odonetd/nav/odo_calibration.py). 'never' is right where the network's errors are segment-
-    # long offsets (the real WID drives: what the states fit before an outage does not hold in it;
-    # issue 6, leave-one-drive-out 60 s outages: 'always' 58 m, 'never' 17.4 m, NHC only 31.4 m;
-    # 'auto' measured the same as 'never' there, it never found the calibration predictive),
-    # 'always' where the error is a stable scale/offset of the car
-    # (tests/speed/test_pseudo_calibration_in_outages.py, where 'auto' applies it; on the demo
-    # drive the outage speed RMSE is 1.38 m/s with 'always', 1.02 with 'auto' and 'never') [one of
-    # auto, always, never]
+    # odonetd/nav/odo_calibration.py). 'never' suits a network whose errors are segment-long
+    # offsets (what the states fit before an outage does not hold in it), 'always' one whose error
+    # is a stable scale/offset of the car [one of auto, always, never]
     pseudo_calibration_in_outages: auto
     # without a usable fix, the network's error beyond the calibration in use is a first-order
     # Gauss-Markov process with this correlation time, started at zero when the fixes stop and
     # estimated with the navigation states (the INS velocity GNSS left, NHC in turns, ZUPT),
     # riding in the offset state; the learned offset is restored when fixes return. 0 = off (the
     # network speed taken as white noise around the calibration). The network's errors are
-    # correlated over 4-10 s (odonetd/speed/config.py pseudo_odo_sd_mps); issue 6, 60 s outages,
-    # leave-one-drive-out models (--model-per-drive), RMS of the max error, tau/sd: off 19.3 m,
-    # 3/0.3 17.0, 5/0.3 17.1, 8/0.2 17.2, 10/0.15 17.6, 10/0.3 18.5, 5/0.5 19.0, 5/0.6 20.1,
-    # 20/0.3 21.3, 10/0.6 22.4 (NHC only 31.4); on the five unseen WID outages alone off 19.4 m,
-    # 3/0.3 14.9, 5/0.3 13.9 [s; range 0.0 .. 3600.0]
+    # correlated over seconds (odonetd/speed/config.py pseudo_odo_sd_mps) [s; range 0.0 .. 3600.0]
     outage_error_tau_s: 5.0
     # steady-state std of that outage error (see outage_error_tau_s) [m/s; range 0.001 .. 10.0]
     outage_error_sd_mps: 0.3
@@ -333,9 +324,7 @@ nav:
     inflate_kinds: [wheel_odo, wheel_line]
     # update kinds validated before they reach the filter (the wheel line's contrast, margin and
     # confirmation): already their first rejection grows the velocity variances as inflate_kinds
-    # do. Issue 6, 60 s outages, RMS of the max error: shipped model 14.4 -> 14.2 m, leave-one-
-    # drive-out models 15.6 -> 14.8 m (wid_trial08 20.7 -> 14.9: the line's speed was right, the
-    # filter's 1 m/s off and refused it for 12 s)
+    # do (a validated speed refused says the filter is off)
     inflate_at_once_kinds: [wheel_line]
     # after GNSS is rejected this long without a fix used, position and velocity are reset to GNSS
     # [s; range 0.5 .. 3600.0]
@@ -421,13 +410,9 @@ nav:
     # take the initial gyro bias from the stationary levelling window
     estimate_gyro_bias: true
     # with estimate_gyro_bias, a stationary start measures the gyro bias even where the saved
-    # state has one, and the measurement replaces it (the saved one is the filter's estimate at
-    # the end of the last drive, and a MEMS gyro's bias moves from one power-up to the next);
-    # issue 6, 60 s outages, each run started from the state a first run with the same fixes saved
-    # (tools/evaluate.py --box-state learned), RMS of the max error: off 12.2 m pseudo-odometer,
-    # 29.3 m NHC only; on, the measurement with its own std 9.4 m, 28.9 m (with the saved one's
-    # std, the code before 2026-12-17 22:00: 7.6 m, 37.0 m); off: the saved bias and its std are
-    # kept
+    # state has one, and the measurement replaces it with its own std (the saved one is the
+    # filter's estimate at the end of the last drive, and a MEMS gyro's bias moves from one power-
+    # up to the next); off: the saved bias and its std are kept
     measure_over_restored: true
     # initial gyro bias (body frame) when none is restored or estimated [deg/s]
     gyro_bias_deg_per_s: [0.0, 0.0, 0.0]
@@ -537,14 +522,9 @@ speed:
   # 5.0]
   zero_velocity_filtered_mps: 0.3
   # std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white
-  # noise; the paper's 0.3 is not what this model reaches on unseen drives: filtered RMSE 0.8 m/s,
-  # correlated over 4-10 s, so a white-noise std of a few times that). Issue 6, 60 s outages,
-  # leave-one-drive-out models (--model-per-drive out/odonet_eval_c/models), RMS of the max error:
-  # with the outage error model (nav.odometer.outage_error_tau_s 5 s, which takes the correlated
-  # part as a Gauss-Markov state) 1 -> 17.2 m, 1.5 -> 17.1, 2 -> 17.1, 3 -> 17.1; without it (tau
-  # 0) 0.5 -> 23.6, 1 -> 21.0, 2 -> 19.3, 3 -> 18.5, 4 -> 17.9, 6 -> 17.3, 8 -> 17.7, 20 -> 23.5
-  # (NHC only 31.4); above 2 the all-GNSS bus speed gets worse where fixes drop out (wid_trial06
-  # 0.57 -> 0.59 m/s, measured without the model) [m/s; range 0.01 .. 100.0]
+  # noise): the network's errors on unseen drives are correlated over seconds, so a white-noise
+  # std of a few times its RMSE (the paper's 0.3 is what it reached on its own data); above a few
+  # m/s the all-GNSS bus speed gets worse where fixes drop out [m/s; range 0.01 .. 100.0]
   pseudo_odo_sd_mps: 2.0
   # the navigator's pseudo-odometer measurement: the post-filtered speed (filtered) or the
   # network's raw output (raw; the navigator's own strapdown then does what kalman_imu does, and
@@ -596,9 +576,7 @@ speed:
     # GNSS-aided moving time before k is used [s; range 1.0 .. 3600.0]
     k_learn_s: 30.0
     # once k is known, weight the six channels by how strongly each carries the line (else their
-    # mean). tools/wheel_line_report.py, gnssimu_drive0708a: 4 -> 15 measurements in its 131 s
-    # outage, median error 0.054 m/s both; issue 6's outages, shipped model, RMS of the max error
-    # 15.7 -> 14.4 m
+    # mean)
     weight_channels: true
     # columns matched along the speed track at once [s; range 1.0 .. 120.0]
     segment_s: 20.0
@@ -608,9 +586,8 @@ speed:
     offset_range_mps: 1.5
     # step of the offset search [m/s; range 0.001 .. 1.0]
     offset_step_mps: 0.02
-    # the track's drift over the segment is searched within +-this (0: none; 0.03 left
-    # wid_trial07's line measurements 0.58 m/s low in its outage, where the filter has drifted:
-    # 0.08 -> 0.02) [m/s^2; range 0.0 .. 1.0]
+    # the track's drift over the segment is searched within +-this (0: none): in an outage the
+    # filter's track drifts [m/s^2; range 0.0 .. 1.0]
     drift_range_mps2: 0.08
     # step of the drift search [m/s^2; range 0.0001 .. 1.0]
     drift_step_mps2: 0.01
@@ -618,21 +595,16 @@ speed:
     min_speed_mps: 2.0
     # share of the segment's columns that must be scored [range 0.0 .. 1.0]
     min_moving_fraction: 0.5
-    # mean whitened log power at the best candidate above the median (white noise alone reached
-    # 0.36 on the tests' synthetic drive; the line's median on the WID drives 0.8-1.3,
-    # tools/wheel_line_report.py) [range 0.0 .. 10.0]
+    # mean whitened log power at the best candidate above the median: below it the segment holds
+    # no line (tools/wheel_line_report.py shows it per drive) [range 0.0 .. 10.0]
     min_contrast: 0.5
-    # the best candidate's score above the best one more than ambiguity_mps away (0: off). Issue
-    # 6's outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off:
-    # 17.3); with the channel weights, confirm_mps and gating.inflate_at_once_kinds (2026-12-17):
-    # 0.05 -> 17.2 m (gnssimu_drive0708a seq. 2 12.0 -> 30.7), 0.1 -> 14.2 [range 0.0 .. 10.0]
+    # the best candidate's score above the best one more than ambiguity_mps away (0: off): an
+    # ambiguous segment makes no measurement [range 0.0 .. 10.0]
     min_margin: 0.1
     # see min_margin [m/s; range 0.0 .. 10.0]
     ambiguity_mps: 0.3
     # a measurement is made only if the segment before passed too with the track's offset within
-    # this (0: off). tools/wheel_line_report.py, share of measurements within 0.1 m/s: wid_trial03
-    # 0.75 -> 1.00, wid_trial04 0.80 -> 1.00; issue 6's outages, shipped model, RMS of the max
-    # error 14.45 -> 14.37 m [m/s; range 0.0 .. 10.0]
+    # this (0: off) [m/s; range 0.0 .. 10.0]
     confirm_mps: 0.2
     # std of one measurement [m/s; range 0.001 .. 10.0]
     sigma_mps: 0.15

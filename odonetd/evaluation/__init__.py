@@ -1,4 +1,4 @@
-"""Evaluation of the product on recorded drives (issue 6): the paper's experiments as commands.
+"""Evaluation of the product on recorded drives: the paper's experiments as commands.
 
 - :mod:`odonetd.evaluation.schedule`: the mimic GNSS outages (offset + k * period, duration).
 - :mod:`odonetd.evaluation.metrics`: horizontal error at the GNSS antenna, per-outage maxima, the

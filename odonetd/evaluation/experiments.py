@@ -1,4 +1,4 @@
-"""The two experiments of issue 6 on a list of drives, returning the issue's JSON documents.
+"""The paper's two experiments on a list of drives, returning their JSON documents.
 
 - :func:`speed_experiment`: the network's raw and filtered speed and the speed on the bus against
   the reference speed, with all GNSS used (paper Tables I-III, Fig. 8 and 11).
@@ -11,7 +11,7 @@ every run as a new box with the default configuration (:func:`odonetd.evaluation
 mounting unknown, found while driving; lever arms zero; default IMU noise); ``"calibrated"`` gives
 every run the mounting of a calibration drive with the fixes that run gets
 (:func:`odonetd.evaluation.runner.calibrated_installation`: an installer who drove the car once and
-kept the state, plus the lever arms and the IMU noise measured on the drive itself), ``"offline"``
+kept the state, plus the lever arms and the IMU noise taken from the drive itself), ``"offline"``
 the offline estimate from the whole drive (:func:`odonetd.evaluation.runner.installation_for`). ``box_state`` (outages): ``"fresh"`` (default)
 starts every run with nothing saved, a new box; ``"learned"`` starts it from what the core saved at
 the end of a first run of the same mode with the same fixes (biases, mounting, odometer calibration,
@@ -155,7 +155,7 @@ def speed_experiment(
     model_for: Mapping[str, Path] | None = None,
     installation: str = "new",
 ) -> SpeedResult:
-    """The speed evaluation of issue 6 (all GNSS used, the daemon as shipped: ``pseudo_odo``).
+    """The speed evaluation (all GNSS used, the daemon as shipped: ``pseudo_odo``).
 
     ``model_for``: drive name -> model to use on that drive instead of ``model_path`` (e.g. a
     leave-one-drive-out model); the model each drive used is in its entry as ``model``.
@@ -247,7 +247,7 @@ def outage_experiment(
     installation: str = "new",
     box_state: str = "fresh",
 ) -> OutageResult:
-    """The outage evaluation of issue 6 (see :mod:`odonetd.evaluation.metrics` for the metric).
+    """The outage evaluation (see :mod:`odonetd.evaluation.metrics` for the metric).
 
     ``model_for``: drive name -> model for the ``pseudo_odo`` runs on that drive instead of
     ``model_path``; each drive's entry in ``drives`` names the model it used (``model``).

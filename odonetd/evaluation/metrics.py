@@ -1,4 +1,4 @@
-"""Position error metrics of the outage evaluation (issue 6; the paper's Table VI and Fig. 12).
+"""Position error metrics of the outage evaluation (the paper's Table VI and Fig. 12).
 
 - The estimate is the filter's IMU position and attitude; the point compared is the GNSS antenna,
   ``r_ant = r_imu + C_bn C_bv^T l_v`` (Groves 2013 eq. 14.4 with the lever arm ``l_v`` from the

@@ -11,7 +11,7 @@ the speed frames the core put on CAN decoded from their bytes, and the network's
 speed and standstill flag; times are mapped back to the drive's time base (``t_drive = t_gps -
 gps0_s``, with ``gps0_s`` from the recording's first note record, the converter's convention).
 
-Aiding modes (issue 6), all configuration of the same core:
+Aiding modes, all configuration of the same core:
 
 - ``pseudo_odo``: the daemon as shipped: the core with the OdoNet model (NHC + the network speed as
   pseudo-odometer + ZUPT/ZARU from the network's zero-velocity detector), and the wheel-rotation line

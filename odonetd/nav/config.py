@@ -134,27 +134,21 @@ class OdometerConfig:
     )
     pseudo_calibration_in_outages: Literal["auto", "always", "never"] = param(
         "auto",
-        doc="without a usable fix (beyond hold_after_gnss_s), apply the scale and offset learned with GNSS to the "
-        "pseudo-odometer ('always'), use the network speed as it is ('never'), or apply them only while they "
-        "have predicted the network's error better than no calibration, tested with the calibration of "
-        "calibration_check_lag_s earlier ('auto', odonetd/nav/odo_calibration.py). 'never' is right where the "
-        "network's errors are segment-long offsets (the real WID drives: what the states fit before an outage "
-        "does not hold in it; issue 6, leave-one-drive-out 60 s outages: 'always' 58 m, 'never' 17.4 m, NHC "
-        "only 31.4 m; 'auto' measured the same as 'never' there, it never found the calibration predictive), "
-        "'always' where the error is a stable scale/offset of the car (tests/speed/"
-        "test_pseudo_calibration_in_outages.py, where 'auto' applies it; on the demo drive the outage speed "
-        "RMSE is 1.38 m/s with 'always', 1.02 with 'auto' and 'never')",
+        doc="without a usable fix (beyond hold_after_gnss_s), apply the scale and offset learned with GNSS to the"
+        " pseudo-odometer ('always'), use the network speed as it is ('never'), or apply them only while they"
+        " have predicted the network's error better than no calibration, tested with the calibration of "
+        "calibration_check_lag_s earlier ('auto', odonetd/nav/odo_calibration.py). 'never' suits a network "
+        "whose errors are segment-long offsets (what the states fit before an outage does not hold in it), "
+        "'always' one whose error is a stable scale/offset of the car",
     )
     outage_error_tau_s: float = param(
         5.0, lo=0.0, hi=3600.0, unit="s",
-        doc="without a usable fix, the network's error beyond the calibration in use is a first-order Gauss-Markov "
-        "process with this correlation time, started at zero when the fixes stop and estimated with the navigation "
-        "states (the INS velocity GNSS left, NHC in turns, ZUPT), riding in the offset state; the learned offset "
-        "is restored when fixes return. 0 = off (the network speed taken as white noise around the calibration). "
-        "The network's errors are correlated over 4-10 s (odonetd/speed/config.py pseudo_odo_sd_mps); issue 6, "
-        "60 s outages, leave-one-drive-out models (--model-per-drive), RMS of the max error, tau/sd: off 19.3 m, "
-        "3/0.3 17.0, 5/0.3 17.1, 8/0.2 17.2, 10/0.15 17.6, 10/0.3 18.5, 5/0.5 19.0, 5/0.6 20.1, 20/0.3 21.3, "
-        "10/0.6 22.4 (NHC only 31.4); on the five unseen WID outages alone off 19.4 m, 3/0.3 14.9, 5/0.3 13.9",
+        doc="without a usable fix, the network's error beyond the calibration in use is a first-order Gauss-"
+        "Markov process with this correlation time, started at zero when the fixes stop and estimated with "
+        "the navigation states (the INS velocity GNSS left, NHC in turns, ZUPT), riding in the offset state; "
+        "the learned offset is restored when fixes return. 0 = off (the network speed taken as white noise "
+        "around the calibration). The network's errors are correlated over seconds (odonetd/speed/config.py "
+        "pseudo_odo_sd_mps)",
     )
     outage_error_sd_mps: float = param(
         0.3, lo=1e-3, hi=10.0, unit="m/s", doc="steady-state std of that outage error (see outage_error_tau_s)"
@@ -245,10 +239,8 @@ class GatingConfig:
     inflate_at_once_kinds: tuple[str, ...] = param(
         ("wheel_line",),
         doc="update kinds validated before they reach the filter (the wheel line's contrast, margin and "
-        "confirmation): already their first rejection grows the velocity variances as inflate_kinds do. "
-        "Issue 6, 60 s outages, RMS of the max error: shipped model 14.4 -> 14.2 m, leave-one-drive-out models "
-        "15.6 -> 14.8 m (wid_trial08 20.7 -> 14.9: the line's speed was right, the filter's 1 m/s off and "
-        "refused it for 12 s)",
+        "confirmation): already their first rejection grows the velocity variances as inflate_kinds do (a "
+        "validated speed refused says the filter is off)",
     )
     gnss_reset_after_s: float = param(
         10.0,
@@ -347,12 +339,10 @@ class InitConfig:
     estimate_gyro_bias: bool = param(True, doc="take the initial gyro bias from the stationary levelling window")
     measure_over_restored: bool = param(
         True,
-        doc="with estimate_gyro_bias, a stationary start measures the gyro bias even where the saved state has one, and "
-        "the measurement replaces it (the saved one is the filter's estimate at the end of the last drive, and a MEMS "
-        "gyro's bias moves from one power-up to the next); issue 6, 60 s outages, each run started from the state a "
-        "first run with the same fixes saved (tools/evaluate.py --box-state learned), RMS of the max error: "
-        "off 12.2 m pseudo-odometer, 29.3 m NHC only; on, the measurement with its own std 9.4 m, 28.9 m (with the saved "
-        "one's std, the code before 2026-12-17 22:00: 7.6 m, 37.0 m); off: the saved bias and its std are kept",
+        doc="with estimate_gyro_bias, a stationary start measures the gyro bias even where the saved state has "
+        "one, and the measurement replaces it with its own std (the saved one is the filter's estimate at the"
+        " end of the last drive, and a MEMS gyro's bias moves from one power-up to the next); off: the saved "
+        "bias and its std are kept",
     )
     gyro_bias_deg_per_s: tuple[float, float, float] = param(
         (0.0, 0.0, 0.0), unit="deg/s", doc="initial gyro bias (body frame) when none is restored or estimated"

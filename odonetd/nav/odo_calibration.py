@@ -9,8 +9,8 @@ where they would be used. Whether they should be depends on what the network's e
   the calibrated speed is the better one in the outage;
 - segment-long offsets that change from one stretch of road to the next (the real WID drives,
   error correlated over 4-10 s): the fit is the previous stretch's error, and applying it in the
-  outage multiplies the speed error (issue 6 diagnosis: leave-one-out 60 s outages 58 m with the
-  calibration, 17 m without).
+  outage multiplies the speed error (the figures: docs/studies/parameter-studies.md,
+  pseudo_calibration_in_outages).
 
 So while GNSS is good, each pseudo-odometer speed is compared with the filter's forward speed twice:
 as it is, and corrected with the scale and offset the filter had ``lag_s`` earlier,

@@ -60,9 +60,7 @@ class WheelLineConfig:
     k_learn_s: float = param(30.0, lo=1.0, hi=3600.0, unit="s", doc="GNSS-aided moving time before k is used")
     weight_channels: bool = param(
         True,
-        doc="once k is known, weight the six channels by how strongly each carries the line (else their mean). "
-        "tools/wheel_line_report.py, gnssimu_drive0708a: 4 -> 15 measurements in its 131 s outage, median error "
-        "0.054 m/s both; issue 6's outages, shipped model, RMS of the max error 15.7 -> 14.4 m",
+        doc="once k is known, weight the six channels by how strongly each carries the line (else their mean)",
     )
     segment_s: float = param(20.0, lo=1.0, hi=120.0, unit="s", doc="columns matched along the speed track at once")
     update_every_s: float = param(2.0, lo=0.02, hi=60.0, unit="s", doc="one measurement at most this often")
@@ -70,30 +68,27 @@ class WheelLineConfig:
     offset_step_mps: float = param(0.02, lo=0.001, hi=1.0, unit="m/s", doc="step of the offset search")
     drift_range_mps2: float = param(
         0.08, lo=0.0, hi=1.0, unit="m/s^2",
-        doc="the track's drift over the segment is searched within +-this (0: none; 0.03 left wid_trial07's line "
-        "measurements 0.58 m/s low in its outage, where the filter has drifted: 0.08 -> 0.02)"
+        doc="the track's drift over the segment is searched within +-this (0: none): in an outage the filter's "
+        "track drifts"
     )
     drift_step_mps2: float = param(0.01, lo=1e-4, hi=1.0, unit="m/s^2", doc="step of the drift search")
     min_speed_mps: float = param(2.0, lo=0.1, hi=50.0, unit="m/s", doc="columns slower than this are not scored")
     min_moving_fraction: float = param(0.5, lo=0.0, hi=1.0, doc="share of the segment's columns that must be scored")
     min_contrast: float = param(
         0.5, lo=0.0, hi=10.0,
-        doc="mean whitened log power at the best candidate above the median (white noise alone reached 0.36 on the "
-        "tests' synthetic drive; the line's median on the WID drives 0.8-1.3, tools/wheel_line_report.py)",
+        doc="mean whitened log power at the best candidate above the median: below it the segment holds no line "
+        "(tools/wheel_line_report.py shows it per drive)",
     )
     min_margin: float = param(
         0.1, lo=0.0, hi=10.0,
-        doc="the best candidate's score above the best one more than ambiguity_mps away (0: off). Issue 6's "
-        "outages, shipped model, RMS of the max error: 0 -> 15.8 m, 0.1 -> 15.4 (wheel line off: 17.3); with "
-        "the channel weights, confirm_mps and gating.inflate_at_once_kinds (2026-12-17): 0.05 -> 17.2 m "
-        "(gnssimu_drive0708a seq. 2 12.0 -> 30.7), 0.1 -> 14.2",
+        doc="the best candidate's score above the best one more than ambiguity_mps away (0: off): an ambiguous "
+        "segment makes no measurement",
     )
     ambiguity_mps: float = param(0.3, lo=0.0, hi=10.0, unit="m/s", doc="see min_margin")
     confirm_mps: float = param(
         0.2, lo=0.0, hi=10.0, unit="m/s",
-        doc="a measurement is made only if the segment before passed too with the track's offset within this "
-        "(0: off). tools/wheel_line_report.py, share of measurements within 0.1 m/s: wid_trial03 0.75 -> 1.00, "
-        "wid_trial04 0.80 -> 1.00; issue 6's outages, shipped model, RMS of the max error 14.45 -> 14.37 m",
+        doc="a measurement is made only if the segment before passed too with the track's offset within this (0: "
+        "off)",
     )
     sigma_mps: float = param(0.15, lo=0.001, hi=10.0, unit="m/s", doc="std of one measurement")
     use_with_gnss: bool = param(False, doc="also measure while GNSS is used (k is learned then either way)")
@@ -144,14 +139,10 @@ class SpeedConfig:
     )
     pseudo_odo_sd_mps: float = param(
         2.0, lo=0.01, hi=100.0, unit="m/s",
-        doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise; the "
-        "paper's 0.3 is not what this model reaches on unseen drives: filtered RMSE 0.8 m/s, correlated over 4-10 s, "
-        "so a white-noise std of a few times that). Issue 6, 60 s outages, leave-one-drive-out models "
-        "(--model-per-drive out/odonet_eval_c/models), RMS of the max error: with the outage error model "
-        "(nav.odometer.outage_error_tau_s 5 s, which takes the correlated part as a Gauss-Markov state) 1 -> 17.2 m, "
-        "1.5 -> 17.1, 2 -> 17.1, 3 -> 17.1; without it (tau 0) 0.5 -> 23.6, 1 -> 21.0, 2 -> 19.3, 3 -> 18.5, "
-        "4 -> 17.9, 6 -> 17.3, 8 -> 17.7, 20 -> 23.5 (NHC only 31.4); above 2 the all-GNSS bus speed gets worse "
-        "where fixes drop out (wid_trial06 0.57 -> 0.59 m/s, measured without the model)",
+        doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise): "
+        "the network's errors on unseen drives are correlated over seconds, so a white-noise std of a few "
+        "times its RMSE (the paper's 0.3 is what it reached on its own data); above a few m/s the all-GNSS "
+        "bus speed gets worse where fixes drop out",
     )
     pseudo_odo_input: Literal["filtered", "raw"] = param(
         "filtered",

@@ -1,4 +1,4 @@
-"""Speed error metrics shared by tools/odonet_eval.py and tools/evaluate.py (issue 6 JSON keys).
+"""Speed error metrics shared by tools/odonet_eval.py and tools/evaluate.py.
 
 Every function takes the estimate and the truth at the same instants and ignores pairs where
 either is not finite. Zero velocity: the positive class is standstill (speed below the threshold),
