@@ -4,7 +4,7 @@ The receiver's port carries UBX mixed with NMEA and RTCM3, log files start with 
 lines, and a serial link adds garbage and truncation. :class:`UbxFramer` cuts complete,
 checksum-valid UBX frames out of arbitrary byte chunks and counts everything else by reason;
 each frame is then parsed by ``pyubx2.UBXReader.parse(raw)`` (never by giving ``UBXReader`` a
-stream: it misreads streams whose ``read(n)`` returns fewer than n bytes, pyubx2 issue 149).
+stream: it misreads streams whose ``read(n)`` returns fewer than n bytes, as a serial port does).
 
     framer = UbxFramer()
     for raw in framer.feed(chunk):          # bytes of one UBX frame, checksum already checked

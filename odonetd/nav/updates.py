@@ -28,7 +28,7 @@ def gnss_position(
     """GNSS antenna position (Shin 2001 eq. 4.8 with the lever arm).
 
     ``y = D (llh_hat - llh_meas) + C_bn l_b`` in NED metres, the predicted antenna position minus the
-    measured one (D as in the ekf docstring, at the estimate).
+    received one (D as in the ekf docstring, at the estimate).
     """
     lat, h = float(llh_hat[0]), float(llh_hat[2])
     rm, rn = radii(lat)

@@ -29,7 +29,7 @@ non-uniformity, imbalance): on every axis a sinusoid at the wheel's rotation fre
 ``f = k v`` and one at ``2 f``, ``k = 1 / (2 pi r)`` Hz per m/s, with the phase of the wheel's
 angle ``2 pi k integral(v dt)``. The real drives carry it (:mod:`odonetd.speed.wheel_line`; k =
 0.55 Hz per m/s on the WID car); :meth:`ImuErrors.with_wheel_line` gives amplitudes of the order
-measured on them (``tools/wheel_line_report.py``, and at 7-11 m/s a first harmonic of 0.03-0.12 m/s^2
+found on them (``tools/wheel_line_report.py``, and at 7-11 m/s a first harmonic of 0.03-0.12 m/s^2
 and 1-7 mrad/s per axis, by a 256-sample FFT of steady cruising). Without it the simulated
 vibration has no speed cue but its level, which a network trained on real drives need not read.
 """

@@ -40,7 +40,7 @@ def fir_response(taps: np.ndarray, rate_hz: float, freq_hz: np.ndarray) -> np.nd
 
 
 def response_edges(taps: np.ndarray, rate_hz: float) -> dict[str, float]:
-    """-3 dB and -20 dB frequencies of a low-pass FIR (measured on a 0.001 Hz grid)."""
+    """-3 dB and -20 dB frequencies of a low-pass FIR (read off its response on a 0.001 Hz grid)."""
     f = np.arange(0.0, rate_hz / 2, 0.001)
     a = 20 * np.log10(np.maximum(fir_response(taps, rate_hz, f), 1e-12))
     return {
