@@ -870,12 +870,12 @@ class Navigator:
         return after
 
     def _aligning_static(self) -> bool:
+        """Stationary by the detector's flag, or by GNSS where no flag has come."""
         if self._stationary is not None:
             return self._stationary
-        gs = self._gnss_speed
-        return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] < self.cfg.init.static_speed_mps
+        return self._static_by_gnss()
 
-    def _aligning_static_gnss(self) -> bool:
+    def _static_by_gnss(self) -> bool:
         """GNSS speed, within the last second, below ``init.static_speed_mps``."""
         gs = self._gnss_speed
         return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] < self.cfg.init.static_speed_mps
@@ -1107,7 +1107,7 @@ class Navigator:
         cfg = self.cfg
         if self._stationary and cfg.zupt.enabled and not self._contradicted_standstill():
             if self._noise is not None:
-                if self._aligning_static_gnss():
+                if self._static_by_gnss():
                     self._measure_noise(t, w, sample.f_ib_b)
                 else:  # GNSS does not confirm the standstill: this block is not one to measure on
                     self._noise.end_standstill()
