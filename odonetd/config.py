@@ -46,8 +46,8 @@ DEFAULT_CONFIG_PATH = Path("/etc/odonetd/odonetd.yaml")
 
 @dataclass(frozen=True)
 class ImuInputConfig:
-    port: Path = param(Path("/dev/ttyIMU"), doc="serial device of the IMU board (a udev symlink is best)")
-    baud: int = param(921600, lo=1200, hi=12_000_000, unit="Bd", doc="baud rate of the IMU link")
+    port: Path = param(Path("/dev/ttyIMU"), doc="serial device of the IMU board (a udev symlink is best)", user=True)
+    baud: int = param(921600, lo=1200, hi=12_000_000, unit="Bd", doc="baud rate of the IMU link", user=True)
     backoff_min_s: float = param(0.2, lo=0.01, hi=60.0, unit="s", doc="first wait before reopening a lost port")
     backoff_max_s: float = param(5.0, lo=0.01, hi=600.0, unit="s", doc="longest wait between reopen attempts")
     idle_reopen_s: float = param(
@@ -57,18 +57,18 @@ class ImuInputConfig:
 
 @dataclass(frozen=True)
 class GnssInputConfig:
-    port: Path = param(Path("/dev/ttyGNSS"), doc="serial device of the u-blox receiver (ZED-F9P)")
-    baud: int = param(460800, lo=1200, hi=12_000_000, unit="Bd", doc="baud rate of the receiver's port")
+    port: Path = param(Path("/dev/ttyGNSS"), doc="serial device of the u-blox receiver (ZED-F9P)", user=True)
+    baud: int = param(460800, lo=1200, hi=12_000_000, unit="Bd", doc="baud rate of the receiver's port", user=True)
     backoff_min_s: float = param(0.2, lo=0.01, hi=60.0, unit="s", doc="first wait before reopening a lost port")
     backoff_max_s: float = param(5.0, lo=0.01, hi=600.0, unit="s", doc="longest wait between reopen attempts")
     idle_reopen_s: float = param(
         5.0, lo=0.0, hi=3600.0, unit="s", doc="reopen the port after this long without a byte (0: never)"
     )
     configure_rates: bool = param(
-        False, doc="send UBX CFG-VALSET at start to set the solution and message rates below (RAM layer only)"
+        False, doc="send UBX CFG-VALSET at start to set the solution and message rates (meas_rate_ms, nav_pvt_rate, nav_hpposllh_rate; RAM layer only)", user=True,
     )
     receiver_port: Literal["UART1", "UART2", "USB"] = param(
-        "UART1", doc="which receiver port the daemon is connected to (for the CFG-MSGOUT keys)"
+        "UART1", doc="which receiver port the daemon is connected to (for the CFG-MSGOUT keys)", user=True,
     )
     meas_rate_ms: int = param(200, lo=25, hi=10000, unit="ms", doc="CFG-RATE-MEAS: navigation solution period")
     nav_pvt_rate: int = param(1, lo=0, hi=255, unit="epochs", doc="NAV-PVT output every this many solutions (0: off)")
@@ -85,31 +85,31 @@ class InputsConfig:
 
 @dataclass(frozen=True)
 class EsfMeasConfig:
-    enabled: bool = param(False, doc="also send the speed as UBX-ESF-MEAS to a u-blox dead-reckoning receiver")
-    port: Path = param(Path("/dev/ttyDR"), doc="serial device of that receiver (ZED-F9R)")
-    baud: int = param(115200, lo=1200, hi=12_000_000, unit="Bd", doc="its baud rate")
+    enabled: bool = param(False, doc="also send the speed as UBX-ESF-MEAS to a u-blox dead-reckoning receiver", user=True)
+    port: Path = param(Path("/dev/ttyDR"), doc="serial device of that receiver (ZED-F9R)", user=True)
+    baud: int = param(115200, lo=1200, hi=12_000_000, unit="Bd", doc="its baud rate", user=True)
     rate_hz: float = param(10.0, lo=1.0, hi=50.0, unit="Hz", doc="ESF-MEAS rate (u-blox suggests 10 Hz, steady)")
 
 
 @dataclass(frozen=True)
 class OutputConfig:
     interface: Literal["socketcan", "virtual", "candump-log"] = param(
-        "socketcan", doc="python-can 'socketcan' or 'virtual' bus, or a candump .log file"
+        "socketcan", doc="python-can 'socketcan' or 'virtual' bus, or a candump .log file", user=True,
     )
-    channel: str = param("can0", doc="CAN interface (socketcan), virtual channel name, or the channel name in the log")
-    log_path: Path = param(Path("/var/log/odonetd/can.log"), doc="the candump .log file (interface candump-log)")
+    channel: str = param("can0", doc="CAN interface (socketcan), virtual channel name, or the channel name in the log", user=True)
+    log_path: Path = param(Path("/var/log/odonetd/can.log"), doc="the candump .log file (interface candump-log)", user=True)
     log_rotate_mb: float = param(
         64.0, lo=0.0, hi=1e6, unit="MiB",
         doc="candump-log: the file is appended to across restarts and renamed with a time stamp beyond this size (0: never)",
     )
     log_keep: int = param(8, lo=0, hi=100000, unit="files", doc="candump-log: rotated files kept, the oldest deleted (0: all kept)")
     frame_format: Literal["odonetd", "j1939-ccvs1"] = param(
-        "odonetd", doc="odonetd speed+status frames (firmware_protocol/odonetd.dbc) or J1939 CCVS1 (PGN 65265)"
+        "odonetd", doc="odonetd speed+status frames (firmware_protocol/odonetd.dbc) or J1939 CCVS1 (PGN 65265)", user=True,
     )
     can_base_id: int = param(
-        0x2A0, lo=0, hi=0x7FD, doc="11-bit ID of the speed frame; status and pseudo-odometer frames use base+1, base+2"
+        0x2A0, lo=0, hi=0x7FD, doc="11-bit ID of the speed frame; status and pseudo-odometer frames use base+1, base+2", user=True,
     )
-    j1939_source_address: int = param(0x80, lo=0, hi=253, doc="J1939 source address of this box (CCVS1 only)")
+    j1939_source_address: int = param(0x80, lo=0, hi=253, doc="J1939 source address of this box (CCVS1 only)", user=True)
     j1939_priority: int = param(6, lo=0, hi=7, doc="J1939 priority of CCVS1")
     speed_rate_hz: float = param(50.0, lo=1.0, hi=50.0, unit="Hz", doc="speed (or CCVS1) frame rate, at most the IMU rate")
     status_rate_hz: float = param(1.0, lo=0.1, hi=10.0, unit="Hz", doc="status frame rate (odonetd format)")
@@ -122,28 +122,28 @@ class OutputConfig:
 
 @dataclass(frozen=True)
 class RecorderConfig:
-    enabled: bool = param(True, doc="record every byte received on each input (for replay and diagnosis)")
-    directory: Path = param(Path("/var/log/odonetd/recordings"), doc="where the recording files go")
+    enabled: bool = param(True, doc="record every byte received on each input (for replay and diagnosis)", user=True)
+    directory: Path = param(Path("/var/log/odonetd/recordings"), doc="where the recording files go", user=True)
     rotate_mb: float = param(16.0, lo=0.01, hi=4096.0, unit="MiB", doc="start a new file beyond this size")
-    max_total_mb: float = param(512.0, lo=0.1, hi=1e6, unit="MiB", doc="delete the oldest files beyond this total")
+    max_total_mb: float = param(512.0, lo=0.1, hi=1e6, unit="MiB", doc="delete the oldest files beyond this total", user=True)
     flush_period_s: float = param(0.5, lo=0.05, hi=1.0, unit="s", doc="write + fsync at least this often (a power cut loses at most this plus one flush)")
 
 
 @dataclass(frozen=True)
 class PersistenceConfig:
-    state_file: Path = param(Path("/var/lib/odonetd/state.json"), doc="biases, mounting, odometer scale/offset")
+    state_file: Path = param(Path("/var/lib/odonetd/state.json"), doc="biases, mounting, odometer scale/offset", user=True)
     save_period_s: float = param(300.0, lo=1.0, hi=86400.0, unit="s", doc="save this often (and on stop)")
     load_at_start: bool = param(True, doc="start from the saved state (a corrupt file is refused and ignored)")
 
 
 @dataclass(frozen=True)
 class HealthConfig:
-    metrics_file: Path = param(Path("/run/odonetd/metrics.json"), doc="JSON snapshot read by 'odonetd status'")
+    metrics_file: Path = param(Path("/run/odonetd/metrics.json"), doc="JSON snapshot read by 'odonetd status'", user=True)
     metrics_period_s: float = param(1.0, lo=0.1, hi=3600.0, unit="s", doc="how often the metrics file is rewritten")
     prometheus_textfile: Path | None = param(
         None,
         doc="also write the metrics here in Prometheus text format, for node_exporter's textfile collector "
-        "(a .prom file, replaced atomically, labelled with the version and the model's sha256); unset: not written",
+        "(a .prom file, replaced atomically, labelled with the version and the model's sha256); unset: not written", user=True,
     )
     overrun_ms: float = param(
         20.0, lo=0.1, hi=10000.0, unit="ms", doc="processing one input chunk longer than this is a timing overrun"
@@ -152,7 +152,7 @@ class HealthConfig:
 
 @dataclass(frozen=True)
 class LoggingConfig:
-    level: Literal["debug", "info", "warning", "error"] = param("info", doc="log level (to stderr: the journal)")
+    level: Literal["debug", "info", "warning", "error"] = param("info", doc="log level (to stderr: the journal)", user=True)
 
 
 @dataclass(frozen=True)

@@ -42,8 +42,7 @@ Flags of the speed frame:
   is known, since it is then the best speed there is.
 - ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
 - ``zero_velocity``: the standstill switch the navigator is using for ZUPT/ZARU (the network's
-  zero-velocity test, unless the filter's speed contradicts it: ``nav.zupt.moving_speed_mps``)
-  AND the filter's forward speed not clearly above the detector's threshold:
+  zero-velocity test) AND the filter's forward speed not clearly above the detector's threshold:
   ``|speed| <= speed.zero_velocity_mps + 2 sd``. A false standstill of the network while the
   filter knows the vehicle is moving is thus not claimed on the bus.
 - ``degraded``: time not synchronised to PPS (coarse or unsynced), std above
@@ -667,7 +666,7 @@ class ProcessingCore:
             return cf.FusionMode.GNSS_AIDED
         # PSEUDO_ODO: a speed from the IMU aids the filter, the network's (within the last second) or
         # the wheel line's, which measures every few seconds and meanwhile holds the network's out
-        # (_wheel_line_live; until 2026-12-18 that time was reported as dead reckoning)
+        # (_wheel_line_live)
         last = self.nav.health.updates["pseudo_odo"].last_t_s
         if (math.isfinite(last) and sol.t_s - last <= 1.0) or self._wheel_line_live(sol.t_s):
             return cf.FusionMode.PSEUDO_ODO

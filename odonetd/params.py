@@ -41,15 +41,19 @@ def param(
     unit: str = "",
     doc: str = "",
     must_exist: bool = False,
+    user: bool = False,
 ) -> Any:
     """A configuration field with a default, an optional closed range [lo, hi] and documentation.
 
     ``must_exist`` (for ``Path`` fields) refuses a path that does not exist at load time.
+    ``user`` marks a key an installer sets for the box at hand (ports, CAN output, lever arms,
+    mounting, model, recorder); the shipped configuration file shows those, the reference
+    (docs/configuration.md) every key.
     Mutable defaults are not allowed: use tuples.
     """
     if isinstance(default, (list, dict, set)):
         raise TypeError("param(): use a tuple, not a mutable default")
-    meta = {"lo": lo, "hi": hi, "unit": unit, "doc": doc, "must_exist": must_exist}
+    meta = {"lo": lo, "hi": hi, "unit": unit, "doc": doc, "must_exist": must_exist, "user": user}
     return dataclasses.field(default=default, metadata=meta)
 
 

@@ -10,13 +10,13 @@ onnxruntime call on one window, on this machine with one thread.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from odonet.postfilters import make_study_postfilter
 from odonetd.speed.config import ModelConfig, SpeedConfig
 from odonetd.speed.model import OdoNetModel
 from odonetd.speed.pseudo_odometer import PseudoOdometer
@@ -45,7 +45,7 @@ def main(argv=None) -> int:
         ts[i] = time.perf_counter() - t0
     out["predict_us"] = {"p50": float(np.median(ts) * 1e6), "p99": float(np.percentile(ts, 99) * 1e6)}
     for kind in ("none", "fir64", "kalman", "kalman_imu"):
-        po = PseudoOdometer(model, dataclasses.replace(SpeedConfig(), postfilter=kind))
+        po = PseudoOdometer(model, SpeedConfig(), postfilter=make_study_postfilter(kind))
         for i in range(60):
             po.push(i * 0.02, w[i], f[i])
         ts = np.empty(args.samples)

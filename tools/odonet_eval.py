@@ -48,7 +48,7 @@ from odonetd.speed.model import OdoNetModel  # noqa: E402
 CAR2 = "gnssimu_drive0708a"
 TEST_TAIL_S = 90.0
 DEFAULT_FILTER = SpeedConfig().postfilter
-DEFAULT_ZV = SpeedConfig().zero_velocity_source
+DEFAULT_ZV = "filtered"  # the daemon's standstill source
 
 
 def log(*a):
@@ -236,7 +236,7 @@ def lag_s(est: np.ndarray, ref: np.ndarray, rate: float = 50.0, max_lag: int = 1
 
 
 def part_filters(scored: list[pipeline.Scored]) -> dict:
-    from odonetd.speed.postfilter import design_fir_lowpass, response_edges
+    from odonet.postfilters import design_fir_lowpass, response_edges
 
     p = pipeline.pool_scored(scored)
     out = {}
@@ -269,7 +269,8 @@ def part_filter_grid(out_dir: Path) -> dict:
     (scored_*.npz of lodo and single): RMSE against the cleaned reference, pooled."""
     import itertools
 
-    from odonetd.speed.postfilter import KalmanImuSpeed, KalmanSpeed, filter_series
+    from odonet.postfilters import KalmanSpeed
+    from odonetd.speed.postfilter import KalmanImuSpeed, filter_series
 
     files = sorted(out_dir.glob("scored_lodo_*.npz")) + sorted(out_dir.glob("scored_single_*.npz"))
     if not files:

@@ -61,12 +61,12 @@ class ImuNoiseConfig:
 @dataclass(frozen=True)
 class LeverArmConfig:
     gnss_antenna_v_m: tuple[float, float, float] = param(
-        (0.0, 0.0, 0.0), unit="m", doc="IMU to GNSS antenna phase centre, vehicle frame (forward, right, down)"
+        (0.0, 0.0, 0.0), unit="m", doc="IMU to GNSS antenna phase centre, vehicle frame (forward, right, down)", user=True,
     )
     wheel_point_v_m: tuple[float, float, float] = param(
         (0.0, 0.0, 0.0),
         unit="m",
-        doc="IMU to the speed/NHC measurement point (rear axle centre on the ground), vehicle frame",
+        doc="IMU to the speed/NHC measurement point (rear axle centre on the ground), vehicle frame", user=True,
     )
 
 
@@ -100,7 +100,7 @@ class NhcConfig:
         hi=10.0,
         unit="s",
         doc="minimum time between NHC updates (0: every IMU sample); its violations (suspension, slip) are "
-        "correlated in time, so 10 Hz avoids over-confidence (it did better on the real drives)",
+        "correlated in time, so updating at 10 Hz rather than 50 Hz keeps the filter from over-confidence",
     )
 
 
@@ -181,22 +181,6 @@ class ZuptConfig:
         unit="s",
         doc="time between ZUPT/ZARU updates (0: every sample); ZARU uses the mean rate over it",
     )
-    moving_speed_mps: float = param(
-        0.0,
-        lo=0.0,
-        hi=10.0,
-        unit="m/s",
-        doc="0 (default): the detector's standstill is always used. Above 0: it is not used (no ZUPT/ZARU, NHC "
-        "stays on; counted) while the filter's forward speed is above this by more than 3 sd, against a false "
-        "standstill of the network while moving; off by default because on the jumpy-RTK WID drives the filter "
-        "is then the one that is wrong at true standstills (wid_trial07 RMS 3.0 -> 9.0 m)",
-    )
-    soft_use: bool = param(
-        True,
-        doc="soft-use a ZUPT after gating.soft_after rejections like the other updates (default); off: a ZUPT "
-        "refused again and again is taken for a false standstill while moving and left out (helps the demo's "
-        "false standstills, hurts the jumpy-RTK WID drives: wid_trial07 RMS 3.0 -> 15.7 m)",
-    )
 
 
 @dataclass(frozen=True)
@@ -254,10 +238,10 @@ class GatingConfig:
 @dataclass(frozen=True)
 class MountingConfig:
     euler_deg: tuple[float, float, float] = param(
-        (0.0, 0.0, 0.0), unit="deg", doc="initial C_bv (IMU body to vehicle) as ZYX Euler (roll, pitch, yaw)"
+        (0.0, 0.0, 0.0), unit="deg", doc="initial C_bv (IMU body to vehicle) as ZYX Euler (roll, pitch, yaw)", user=True,
     )
     status: Literal["none", "coarse", "fine"] = param(
-        "none", doc="how well euler_deg is known: none (a guess), coarse (a few deg), fine (a fraction of a deg)"
+        "none", doc="how well euler_deg is known: none (a guess), coarse (a few deg), fine (a fraction of a deg)", user=True,
     )
     sd_deg: tuple[float, float] = param(
         (0.0, 0.0), lo=0.0, hi=30.0, unit="deg",
@@ -267,7 +251,7 @@ class MountingConfig:
     axes: str = param(
         "", doc="the installer's coarse orientation in words, the directions two IMU axes point in the vehicle, e.g. "
         "'x forward, z up' or 'x backward, z down' (upside down and turned); replaces euler_deg when given. With "
-        "status none it is only checked against the rotation found while driving",
+        "status none it is only checked against the rotation found while driving", user=True,
     )  # fmt: skip
     online: bool = param(True, doc="refine the pitch and heading mounting angles online (2 filter states)")
     search: bool = param(
@@ -366,9 +350,9 @@ class IntegrityConfig:
     above its bound means the covariance no longer covers the real error (an IMU fault the gating
     only partly sees). The bounds are far above the chi-square 99.9 % bound of the window mean
     (about 2) because real NHC violations (slip, suspension, a road grade against a mounting pitch
-    error) are correlated in time: the real drives reach window means of 26 (lateral) and 71
-    (vertical, wid_trial07); a 0.5 deg/s gyro bias step reaches 110-190 lateral, a stuck gyro
-    axis 10^4. The vertical bound is higher: suspension and grade make that component the
+    error) are correlated in time, so a healthy filter on a real car reaches window means of
+    tens, while a gyro bias step of a fraction of a deg/s reaches hundreds and a stuck gyro axis
+    thousands (the figures: docs/studies/parameter-studies.md). The vertical bound is higher: suspension and grade make that component the
     least reliable (Groves 2013, 16.4.4)."""
 
     enabled: bool = param(True, doc="run the consistency monitor (flags the solution, inflates the covariance)")

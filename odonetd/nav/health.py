@@ -16,7 +16,6 @@ INPUT_COUNTERS = (
     "imu_out_of_order",  # IMU time not after the previous sample (skipped)
     "imu_gaps",  # gap longer than imu.max_gap_s (not integrated across)
     "gnss_bad",  # non-finite position (skipped)
-    "standstill_refused_moving",  # the detector said standstill while the filter clearly moved
     "gate_inflations",  # lock-out escapes: covariance grown after gating.soft_after rejections (gating.inflate_kinds)
     "gnss_fix_type_refused",  # fix type not allowed
     "gnss_sd_too_large",  # reported (or fallback) std above gnss.max_sd_m

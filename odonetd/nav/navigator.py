@@ -216,8 +216,6 @@ class Navigator:
     ):
         self.cfg = cfg = cfg or NavConfig()
         self._health = HealthCounters()
-        # detector standstills refused because the filter's speed contradicts them (see _contradicted_standstill)
-        self._health.counters.setdefault("standstill_refused_moving", 0)
         self._integrity = IntegrityMonitor(cfg.integrity) if cfg.integrity.enabled else None
         self._integrity_failed = False
         self._last_nis: Array | None = None
@@ -280,8 +278,6 @@ class Navigator:
         self._noise = StandstillNoise() if imu.measure_in_vehicle else None
         self._arw_vrw = (imu.arw_deg_per_sqrt_h, imu.vrw_mps_per_sqrt_h)
         self._held_cache: dict[tuple[bool, bool, bool, bool], tuple[Array, Array]] = {}
-        self._all3 = np.ones(3, dtype=bool)
-        self._zupt_vetoed = False  # the detector's standstill is contradicted by the filter's speed
         self._calib_only = np.ones(ekf.N, dtype=bool)  # held mask of the consider update: all but s, o
         self._calib_only[[ekf.ODO_SCALE, ekf.ODO_OFFSET]] = False
         self._soft_after = cfg.gating.soft_after
@@ -481,7 +477,7 @@ class Navigator:
             odo_offset_mps=offset,
             odo_offset_sd_mps=float(sd[16]),
             time_since_gnss_s=st.t_s - self._t_last_gnss,
-            stationary=bool(self._stationary) and not self._zupt_vetoed,  # the switch in use
+            stationary=bool(self._stationary),  # the switch in use
             integrity=self._integrity.level if self._integrity is not None else "ok",
             outage_speed_error_mps=outage_err,
         )
@@ -1105,7 +1101,7 @@ class Navigator:
         self._omega_corr = np.array((w[0] - bg[0], w[1] - bg[1], w[2] - bg[2]))
         t = st.t_s
         cfg = self.cfg
-        if self._stationary and cfg.zupt.enabled and not self._contradicted_standstill():
+        if self._stationary and cfg.zupt.enabled:
             if self._noise is not None:
                 if self._static_by_gnss():
                     self._measure_noise(t, w, sample.f_ib_b)
@@ -1122,8 +1118,7 @@ class Navigator:
             if t - self._t_last_zupt >= cfg.zupt.interval_s - 1e-9:
                 self._t_last_zupt = t
                 y, H, r = updates.zupt(st.v_n, cfg.zupt.zupt_sigma_mps)
-                # zupt.soft_use off: a ZUPT refused again and again is taken for a false standstill
-                self._update("zupt", y, H, r, no_soft=None if cfg.zupt.soft_use else self._all3)
+                self._update("zupt", y, H, r)
                 st = self._state
                 # ZARU on the mean rate since the last one; its noise includes the samples'
                 # spread (engine vibration at idle is several deg/s per sample on real cars)
@@ -1173,23 +1168,6 @@ class Navigator:
     def imu_noise(self) -> tuple[float, float]:
         """(ARW deg/sqrt(h), VRW m/s/sqrt(h)) in use: the configured ones or the larger measured in the car."""
         return self._arw_vrw
-
-    def _contradicted_standstill(self) -> bool:
-        """The filter's forward speed is clearly above ``zupt.moving_speed_mps``: the detector's
-        standstill is false (counted once per standstill episode)."""
-        thr = self.cfg.zupt.moving_speed_mps
-        if thr <= 0.0 or self._mode not in (FusionMode.GNSS_AIDED, FusionMode.DEAD_RECKONING):
-            self._zupt_vetoed = False
-            return False
-        st = self._state
-        v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
-        h0 = Hv[0]
-        sd = math.sqrt(max(float(h0 @ self._ekf.P @ h0), 0.0))
-        moving = abs(float(v_v[0])) > thr + 3.0 * sd
-        if moving and not self._zupt_vetoed:
-            self._health.count("standstill_refused_moving")
-        self._zupt_vetoed = moving
-        return moving
 
     def _update(
         self, kind: str, y: Array, H: Array, r: Array, no_soft: Array | None = None, held: Array | None = None

@@ -14,8 +14,8 @@ from odonetd.speed.cleaning import CHANNELS, FRAME, SAMPLE_RATE_HZ, UNITS, WINDO
 class ModelConfig:
     """What the daemon expects of the model; :meth:`OdoNetModel.load` checks the card against it."""
 
-    onnx_path: Path = param(Path("models/odonet.onnx"), doc="the OdoNet network, one self-contained ONNX file")
-    card_path: Path = param(Path("models/odonet.json"), doc="its model card (checked against the fields below)")
+    onnx_path: Path = param(Path("models/odonet.onnx"), doc="the OdoNet network, one self-contained ONNX file", user=True)
+    card_path: Path = param(Path("models/odonet.json"), doc="its model card (checked against the fields below)", user=True)
     sample_rate_hz: float = param(SAMPLE_RATE_HZ, lo=1.0, hi=1000.0, unit="Hz", doc="IMU rate the model was trained at")
     window: int = param(WINDOW_SAMPLES, lo=2, hi=1000, unit="samples", doc="window length (the card's `window`)")
     channels: tuple[str, ...] = param(CHANNELS, doc="channel order of one input row")
@@ -32,9 +32,9 @@ class ModelConfig:
 class LabelStoreConfig:
     """The on-box store of compensated samples with GNSS-aided labels (for fine-tuning)."""
 
-    enabled: bool = param(False, doc="record samples with labels while the fix is good")
-    directory: Path = param(Path("/var/lib/odonetd/labels"), doc="where the chunk files go")
-    budget_mb: float = param(200.0, lo=0.1, hi=100000.0, unit="MiB", doc="disk budget; the oldest chunks are deleted")
+    enabled: bool = param(False, doc="record samples with labels while the fix is good", user=True)
+    directory: Path = param(Path("/var/lib/odonetd/labels"), doc="where the chunk files go", user=True)
+    budget_mb: float = param(200.0, lo=0.1, hi=100000.0, unit="MiB", doc="disk budget; the oldest chunks are deleted", user=True)
     chunk_s: float = param(60.0, lo=1.0, hi=3600.0, unit="s", doc="seconds of samples per chunk file")
     dtype: Literal["float16", "float32"] = param("float16", doc="storage type of the six channels")
     max_label_sd_mps: float = param(0.1, lo=0.0, hi=10.0, unit="m/s", doc="keep a sample only if its label's std is below this")
@@ -107,17 +107,12 @@ class SpeedConfig:
     apply_mounting_roll: bool = param(
         True, doc="rotate by the full estimated mounting (True) or by its pitch and heading only (the paper)"
     )
-    postfilter: Literal["none", "fir64", "fir_short", "kalman", "kalman_imu"] = param(
+    postfilter: Literal["none", "kalman_imu"] = param(
         "kalman_imu",
-        doc="speed filter: fir64 = the paper's 64th-order FIR at 0.1 Hz (0.64 s delay); fir_short = 24th-order "
-        "(0.24 s delay); kalman = random-walk-acceleration Kalman filter on the speed; kalman_imu = Kalman "
-        "filter driven by the forward specific force (no delay)",
+        doc="speed filter: kalman_imu = Kalman filter driven by the forward specific force, the network "
+        "speed correcting it (no delay); none = the network speed as it is",
     )
-    fir_short_order: int = param(24, lo=2, hi=256, doc="order of the fir_short filter")
-    kalman_meas_sd_mps: float = param(2.0, lo=0.01, hi=10.0, unit="m/s", doc="kalman*: std of one raw network speed")
-    kalman_accel_psd: float = param(
-        0.05, lo=1e-6, hi=100.0, unit="m^2/s^3", doc="kalman: random-walk acceleration power spectral density"
-    )
+    kalman_meas_sd_mps: float = param(2.0, lo=0.01, hi=10.0, unit="m/s", doc="kalman_imu: std of one raw network speed")
     kalman_imu_accel_sd: float = param(
         1.0, lo=1e-4, hi=10.0, unit="m/s^2", doc="kalman_imu: white noise on the forward specific force"
     )
@@ -125,30 +120,11 @@ class SpeedConfig:
         0.001, lo=1e-8, hi=10.0, unit="m^2/s^5", doc="kalman_imu: random walk of (road slope * g + accel bias)"
     )
     zero_velocity_mps: float = param(0.1, lo=0.0, hi=5.0, unit="m/s", doc="speed below this means standstill")
-    zero_velocity_source: Literal["raw", "filtered", "raw_unless_filtered_moving"] = param(
-        "filtered",
-        doc="which speed the zero-velocity test uses; raw_unless_filtered_moving: the raw speed, unless the filtered "
-        "one is at or above zero_velocity_filtered_mps. 2026-12-18, the model of that day, ZV precision / recall "
-        "(tools/evaluate.py speed): in-sample on the 7 drives, filtered 75.1 / 94.8 % (wid_trial08 35.6 / 46.7: the "
-        "filtered speed stays above 0.1 m/s through half of its stops), raw 68.3 / 99.5, raw_unless_filtered_moving "
-        "72.7 / 98.5 (wid_trial08 48.6 / 100); but on the WID drives unseen (leave-one-out models) filtered 76.0 / "
-        "98.4 and raw_unless_filtered_moving 72.4 / 98.2 %, their 60 s outages 8.97 against 9.53 m",
-    )
-    zero_velocity_filtered_mps: float = param(
-        0.3, lo=0.0, hi=5.0, unit="m/s", doc="raw_unless_filtered_moving: a filtered speed at or above this is moving"
-    )
     pseudo_odo_sd_mps: float = param(
         2.0, lo=0.01, hi=100.0, unit="m/s",
-        doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise): "
-        "the network's errors on unseen drives are correlated over seconds, so a white-noise std of a few "
-        "times its RMSE (the paper's 0.3 is what it reached on its own data); above a few m/s the all-GNSS "
-        "bus speed gets worse where fixes drop out",
-    )
-    pseudo_odo_input: Literal["filtered", "raw"] = param(
-        "filtered",
-        doc="the navigator's pseudo-odometer measurement: the post-filtered speed (filtered) or the network's raw "
-        "output (raw; the navigator's own strapdown then does what kalman_imu does, and the accelerometer is not "
-        "counted twice). The standstill flag and the CAN frames use the post-filtered speed either way",
+        doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise). "
+        "The network's errors are correlated over seconds, so this is a few times its RMSE (the paper's 0.3 m/s "
+        "was its RMSE on its own data); too large and the filter leans on GNSS alone where fixes drop out",
     )
     max_gap_s: float = param(
         0.1, lo=0.0, hi=10.0, unit="s", doc="a gap between samples longer than this restarts the window and the filter"

@@ -29,12 +29,11 @@ class SpeedPredictor(Protocol):
 class PseudoOdoOutput:
     t_s: float  # time of the window's last sample: the instant the speeds refer to
     speed_raw_mps: float  # network output
-    speed_filtered_mps: float  # after the configured post-filter (refers to t_s - filter_delay_s)
-    zero_velocity: bool  # standstill flag from the configured source speed
+    speed_filtered_mps: float  # after the post-filter (refers to t_s - filter_delay_s)
+    zero_velocity: bool  # standstill flag: the filtered speed below SpeedConfig.zero_velocity_mps
     sigma_mps: float  # 1-sigma of the pseudo-odometer measurement (filtered speed)
-    filter_delay_s: float  # group delay of the post-filter (0.64 s for fir64, 0 for the Kalman filters)
-    # the navigator's pseudo-odometer measurement (SpeedConfig.pseudo_odo_input): the filtered speed at
-    # the instant it refers to, or the raw network speed at t_s
+    filter_delay_s: float  # group delay of the post-filter (0 for the shipped kalman_imu)
+    # the navigator's pseudo-odometer measurement: the filtered speed at the instant it refers to
     measurement_t_s: float = math.nan
     measurement_mps: float = math.nan
 
@@ -48,15 +47,16 @@ class PseudoOdoCounters:
 
 
 class PseudoOdometer:
-    def __init__(self, model: SpeedPredictor, cfg: SpeedConfig) -> None:
+    def __init__(self, model: SpeedPredictor, cfg: SpeedConfig, postfilter=None) -> None:
+        """``postfilter``: a filter object in place of the one ``cfg.postfilter`` names (studies
+        compare other filters through this same class, tools/odonet/postfilters.py)."""
         self.model = model
         self.cfg = cfg
         self.window = RingWindow(cfg.model.window, len(cfg.model.channels))
-        self.filter = make_postfilter(cfg)
+        self.filter = postfilter if postfilter is not None else make_postfilter(cfg)
         self.counters = PseudoOdoCounters()
         self._last_t = -math.inf
         self._max_gap = max(cfg.max_gap_s, 1.5 / cfg.model.sample_rate_hz)
-        self._measure_raw = cfg.pseudo_odo_input == "raw"
 
     def reset(self) -> None:
         self.window.reset()
@@ -81,8 +81,7 @@ class PseudoOdometer:
             return None
         raw = self.model.predict(self.window.view())
         filtered = self.filter.step(raw, float(f_v[0]))
-        cfg = self.cfg
-        zv = bool(zero_velocity_flag(raw, filtered, cfg.zero_velocity_source, cfg.zero_velocity_mps, cfg.zero_velocity_filtered_mps))
+        zv = bool(zero_velocity_flag(filtered, self.cfg.zero_velocity_mps))
         c.outputs += 1
         return PseudoOdoOutput(
             t_s=float(t_s),
@@ -91,6 +90,6 @@ class PseudoOdometer:
             zero_velocity=zv,
             sigma_mps=self.cfg.pseudo_odo_sd_mps,
             filter_delay_s=self.filter.delay_s,
-            measurement_t_s=float(t_s) if self._measure_raw else float(t_s) - self.filter.delay_s,
-            measurement_mps=max(raw, 0.0) if self._measure_raw else filtered,
+            measurement_t_s=float(t_s) - self.filter.delay_s,
+            measurement_mps=filtered,
         )

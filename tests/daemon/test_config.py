@@ -105,10 +105,43 @@ def _generator():
 
 
 def test_committed_default_config_is_current_and_loads():
-    assert DEFAULT_YAML.read_text() == _generator().render_default_config(), (
+    gen = _generator()
+    assert DEFAULT_YAML.read_text() == gen.render_default_config(), (
         "systemd/odonetd.yaml is stale: run python tools/gen_default_config.py"
     )
+    assert (REPO / "docs" / "configuration.md").read_text() == gen.render_reference(), (
+        "docs/configuration.md is stale: run python tools/gen_default_config.py"
+    )
     assert load_config(DEFAULT_YAML) == default_config()
+
+
+def _leaf_keys(mapping: dict, prefix: str = "") -> set[str]:
+    keys: set[str] = set()
+    for k, v in mapping.items():
+        keys |= _leaf_keys(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k}
+    return keys
+
+
+def test_shipped_config_holds_the_per_box_keys_and_the_reference_every_key(tmp_path):
+    """The shipped file: the keys an installer sets, a short file; the reference: every key the loader
+    accepts, and each of them (as --all prints them) loads."""
+    import yaml
+
+    from odonetd.params import to_mapping
+
+    shipped = _leaf_keys(yaml.safe_load(DEFAULT_YAML.read_text()))
+    every = _leaf_keys(to_mapping(default_config()))
+    assert {"inputs.imu.port", "output.channel", "nav.lever_arms.gnss_antenna_v_m", "nav.mounting.axes", "speed.model.onnx_path"} <= shipped
+    assert shipped < every and len(shipped) <= 40 and "nav.gating.nis_threshold" not in shipped
+    reference = (REPO / "docs" / "configuration.md").read_text()
+    for key in every:
+        section, _, leaf = key.rpartition(".")
+        assert f"`{section}`" in reference and f"| `{leaf}`" in reference, key
+    full = tmp_path / "all.yaml"
+    full.write_text(_generator().render_all_keys())
+    full.chmod(0o644)
+    assert _leaf_keys(yaml.safe_load(full.read_text())) == every
+    assert load_config(full) == default_config()
 
 
 def test_every_key_of_the_default_config_has_a_comment():

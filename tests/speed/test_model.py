@@ -119,11 +119,7 @@ def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, c
     assert np.allclose([o.speed_filtered_mps for o in outs], filt, atol=1e-4)
     assert [o.t_s for o in outs] == list(cd.t_s[ends])
     assert all(o.sigma_mps == cfg.pseudo_odo_sd_mps for o in outs)
-    assert cfg.zero_velocity_source == "filtered"  # the default
     assert [o.zero_velocity for o in outs] == list(filt < cfg.zero_velocity_mps)
-    both = PseudoOdometer(m, dataclasses.replace(cfg, zero_velocity_source="raw_unless_filtered_moving"))
-    flags = [o.zero_velocity for o in stream(both)]
-    assert flags == list((raw < cfg.zero_velocity_mps) & (filt < cfg.zero_velocity_filtered_mps))
 
 
 def test_pseudo_odometer_restarts_after_gap_and_skips_bad_samples(committed_model):

@@ -1,4 +1,5 @@
-"""Post-filters of the 50 Hz speed: the paper's FIR (what 64 taps really do), the Kalman filters, zero velocity."""
+"""Post-filters of the 50 Hz speed: the shipped kalman_imu, the studied ones beside it (the paper's FIR:
+what 64 taps really do; the speed-only Kalman filter), zero velocity."""
 
 from __future__ import annotations
 
@@ -7,18 +8,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from odonetd.speed.config import SpeedConfig
-from odonetd.speed.postfilter import (
+from odonet.postfilters import (
     FirFilter,
-    KalmanImuSpeed,
     KalmanSpeed,
     design_fir_lowpass,
-    filter_series,
     fir_response,
-    make_postfilter,
+    make_study_postfilter,
     response_edges,
-    zero_velocity_flag,
+    zero_velocity_from,
 )
+from odonetd.params import ConfigError, build
+from odonetd.speed.config import SpeedConfig
+from odonetd.speed.postfilter import KalmanImuSpeed, PassThrough, filter_series, make_postfilter, zero_velocity_flag
 
 RATE = 50.0
 
@@ -79,7 +80,7 @@ def test_kalman_imu_tracks_acceleration_without_lag():
 
 @pytest.mark.parametrize("kind", ["none", "fir64", "fir_short", "kalman", "kalman_imu"])
 def test_factory_and_clamp(kind):
-    f = make_postfilter(dataclasses.replace(SpeedConfig(), postfilter=kind))
+    f = make_study_postfilter(kind)
     out = [f.step(-1.0, 0.0) for _ in range(100)]
     assert min(out) >= 0.0
     f.reset()
@@ -87,25 +88,32 @@ def test_factory_and_clamp(kind):
     assert f.delay_s == pytest.approx({"fir64": 0.64, "fir_short": 0.24}.get(kind, 0.0))
 
 
+def test_the_daemon_offers_the_shipped_filter_and_none_only():
+    assert isinstance(make_postfilter(SpeedConfig()), KalmanImuSpeed)
+    assert isinstance(make_postfilter(dataclasses.replace(SpeedConfig(), postfilter="none")), PassThrough)
+    with pytest.raises(ConfigError, match="speed.postfilter.*'fir64'"):
+        build(SpeedConfig, {"postfilter": "fir64"}, source="odonetd.yaml", prefix="speed")
+
+
 def test_zero_velocity_threshold():
     def zv(v):
-        return zero_velocity_flag(v, v, "filtered", 0.1, 0.3)
+        return zero_velocity_flag(v, 0.1)
 
     assert zv(0.0) and zv(0.099) and not zv(0.1) and not zv(3.0) and not zv(float("nan"))
 
 
 def test_zero_velocity_flag_from_each_source():
-    """The three ways the daemon raises standstill (speed.zero_velocity_source), on series as the
-    offline evaluation calls it and on floats as the daemon does per sample; nan is never standstill."""
+    """The standstill sources the studies compare (the daemon's is ``filtered``), on series as the
+    offline evaluation calls it and on floats as per sample; nan is never standstill."""
     raw = np.array([0.0, 0.0, 0.05, 0.5, np.nan, 0.0])
     filt = np.array([0.05, 0.2, 0.4, 0.05, 0.0, np.nan])
-    flags = {src: list(zero_velocity_flag(raw, filt, src, 0.1, 0.3)) for src in ("filtered", "raw", "raw_unless_filtered_moving")}
-    assert flags["filtered"] == [True, False, False, True, True, False]
+    flags = {src: list(zero_velocity_from(raw, filt, src, 0.1, 0.3)) for src in ("filtered", "raw", "raw_unless_filtered_moving")}
+    assert flags["filtered"] == [True, False, False, True, True, False] == list(zero_velocity_flag(filt, 0.1))
     assert flags["raw"] == [True, True, True, False, False, True]
     # the network says zero, and the filtered speed (which follows the IMU) is not yet moving
     assert flags["raw_unless_filtered_moving"] == [True, True, False, False, False, False]
-    one = zero_velocity_flag(0.0, 0.2, "raw_unless_filtered_moving", 0.1, 0.3)
+    one = zero_velocity_from(0.0, 0.2, "raw_unless_filtered_moving", 0.1, 0.3)
     assert isinstance(one, bool) and one
-    assert zero_velocity_flag(0.0, 0.3, "raw_unless_filtered_moving", 0.1, 0.3) is False
-    with pytest.raises(ValueError, match="zero_velocity_source 'fast'"):
-        zero_velocity_flag(0.0, 0.0, "fast", 0.1, 0.3)
+    assert zero_velocity_from(0.0, 0.3, "raw_unless_filtered_moving", 0.1, 0.3) is False
+    with pytest.raises(ValueError, match="zero-velocity source 'fast'"):
+        zero_velocity_from(0.0, 0.0, "fast", 0.1, 0.3)

@@ -153,25 +153,24 @@ class _Ramp:
         return float(np.mean(window[:, 3])) - 0.5
 
 
-@pytest.mark.parametrize("source", ["filtered", "raw"])
-def test_pseudo_odo_input_selects_the_navigators_measurement(source):
-    import dataclasses
-
+def test_the_navigators_measurement_is_the_filtered_speed_at_its_own_instant():
+    """The pseudo-odometer measurement is the post-filtered speed at the instant it refers to (a study
+    filter with a delay, the paper's FIR, shifts it back by its group delay); the standstill flag is
+    the filtered speed's."""
+    from odonet.postfilters import make_study_postfilter  # tools/ is on sys.path (conftest.py)
     from odonetd.speed.config import SpeedConfig
     from odonetd.speed.pseudo_odometer import PseudoOdometer
 
-    cfg = dataclasses.replace(SpeedConfig(), postfilter="fir64", pseudo_odo_input=source)
-    po = PseudoOdometer(_Ramp(), cfg)
-    outs = []
-    for k in range(200):
-        o = po.push(k * 0.02, np.zeros(3), np.array([np.sin(0.1 * k) + 0.6, 0.0, -9.8]))
-        if o is not None:
-            outs.append(o)
-    assert len(outs) == 200 - (cfg.model.window - 1)  # one output per sample once the window is full
-    for o in outs:
-        if source == "raw":  # the network's own output at its own time (clamped to >= 0 like the filters)
-            assert o.measurement_t_s == o.t_s and o.measurement_mps == max(o.speed_raw_mps, 0.0)
-        else:  # the post-filtered speed at the instant it refers to
-            assert o.measurement_t_s == pytest.approx(o.t_s - 0.64) and o.measurement_mps == o.speed_filtered_mps
-        assert o.zero_velocity == (o.speed_filtered_mps < cfg.zero_velocity_mps)  # the flag is the filtered one either way
-    assert any(o.speed_raw_mps < 0.0 for o in outs) and any(o.speed_raw_mps != o.speed_filtered_mps for o in outs)
+    cfg = SpeedConfig()
+    for kind, delay_s in (("kalman_imu", 0.0), ("fir64", 0.64)):
+        po = PseudoOdometer(_Ramp(), cfg, postfilter=make_study_postfilter(kind, cfg))
+        outs = []
+        for k in range(200):
+            o = po.push(k * 0.02, np.zeros(3), np.array([np.sin(0.1 * k) + 0.6, 0.0, -9.8]))
+            if o is not None:
+                outs.append(o)
+        assert len(outs) == 200 - (cfg.model.window - 1)  # one output per sample once the window is full
+        for o in outs:
+            assert o.measurement_t_s == pytest.approx(o.t_s - delay_s) and o.measurement_mps == o.speed_filtered_mps
+            assert o.zero_velocity == (o.speed_filtered_mps < cfg.zero_velocity_mps)
+        assert any(o.speed_raw_mps < 0.0 for o in outs) and any(o.speed_raw_mps != o.speed_filtered_mps for o in outs)

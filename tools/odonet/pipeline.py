@@ -14,9 +14,10 @@ from odonetd.speed import metrics
 from odonetd.speed.config import SpeedConfig
 from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
 from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
-from odonetd.speed.postfilter import filter_series, make_postfilter, zero_velocity_flag
+from odonetd.speed.postfilter import filter_series
 
 from . import export
+from .postfilters import FILTERS, make_study_postfilter, zero_velocity_from
 from .train import Segment, TrainConfig, TrainResult, _Pool, predict_pool, save_loss_curve, train
 
 REPO = Path(__file__).resolve().parents[2]
@@ -24,7 +25,6 @@ DEFAULT_DRIVES = REPO.parent / "shared" / "data" / "drives"
 
 # The committed model's training recipe (tools/odonet_train.py defaults to it).
 DEFAULT_TRAIN = TrainConfig()
-FILTERS = ("none", "fir64", "fir_short", "kalman", "kalman_imu")
 
 
 def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_source: str = "auto", log=print) -> dict[str, CleanedDrive]:
@@ -80,8 +80,8 @@ def predict_drive(predict, cd: CleanedDrive, t_range: tuple[float, float] | None
     fx = cd.x[ends, 3].astype(float)
     filt, zero = {}, {}
     for k in FILTERS:
-        filt[k] = filter_series(make_postfilter(dataclasses.replace(speed_cfg, postfilter=k)), raw, fx)
-        zero[k] = zero_velocity_flag(raw, filt[k], "filtered", speed_cfg.zero_velocity_mps, speed_cfg.zero_velocity_filtered_mps)
+        filt[k] = filter_series(make_study_postfilter(k, speed_cfg), raw, fx)
+        zero[k] = zero_velocity_from(raw, filt[k], "filtered", speed_cfg.zero_velocity_mps)
     return Scored(cd.name, cd.t_s[ends], raw, filt, zero, cd.speed_ref_raw[ends], cd.speed_label[ends], fx)
 
 
@@ -100,9 +100,9 @@ def torch_predictor(model):
 
 
 def zero_flags(s: Scored, filt: str, zv_from: str, speed_cfg: SpeedConfig = SpeedConfig()) -> np.ndarray:
-    """The standstill flag as the daemon raises it (:func:`odonetd.speed.postfilter.zero_velocity_flag`),
-    with the ``filt`` output as the filtered speed and ``zv_from`` as the source."""
-    return zero_velocity_flag(s.raw, s.filtered[filt], zv_from, speed_cfg.zero_velocity_mps, speed_cfg.zero_velocity_filtered_mps)
+    """The standstill flag with the ``filt`` output as the filtered speed and ``zv_from`` as the source
+    (``filtered`` is the daemon's, :func:`odonetd.speed.postfilter.zero_velocity_flag`)."""
+    return zero_velocity_from(s.raw, s.filtered[filt], zv_from, speed_cfg.zero_velocity_mps)
 
 
 def report(s: Scored, filt: str, zv_from: str, truth: str = "ref") -> dict:
