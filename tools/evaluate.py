@@ -177,7 +177,7 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
     if args.plots:
         from odonetd.evaluation.plots import speed_figures
 
-        for p in speed_figures(res.series, Path(args.plots)):
+        for p in speed_figures(res.series, Path(args.plots), res.doc):
             _progress(f"wrote {p}")
     if args.json:
         print(json.dumps(_jsonable(res.doc), indent=1, allow_nan=False))
