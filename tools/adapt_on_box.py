@@ -18,7 +18,7 @@ For each number of minutes M:
    the speed put on the bus (pseudo-odometer-aided there) are scored against ``speed_ref.csv``.
 
 No reference speed is used for the training. The mounting is the box's installation estimate
-(:func:`odonetd.nav.mounting.estimate_mounting`) from the driving before the tail.
+(:func:`odonetlab.nav.mounting.estimate_mounting`) from the driving before the tail.
 """
 
 from __future__ import annotations
@@ -35,18 +35,16 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tools"))
 
-from odonetd.config import config_from_mapping  # noqa: E402
-from odonetd.core import CoreSample, ProcessingCore, load_model  # noqa: E402
-from odonetd.data.drive import Drive, load_drive  # noqa: E402
-from odonetd.evaluation.runner import lever_arms_from_meta  # noqa: E402
-from odonetd.io.drive_stream import drive_stream  # noqa: E402
-from odonetd.io.replay import replay_records  # noqa: E402
-from odonetd.nav.mounting import estimate_mounting, gnss_velocity  # noqa: E402
-from odonetd.recorder import Record  # noqa: E402
-from odonetd.speed.labels import LabelStore  # noqa: E402
+from odonetd.config import config_from_mapping
+from odonetd.core import CoreSample, ProcessingCore, load_model
+from odonetd.data.drive import Drive, load_drive
+from odonetlab.evaluation.runner import lever_arms_from_meta
+from odonetd.io.drive_stream import drive_stream
+from odonetd.io.replay import replay_records
+from odonetlab.nav.mounting import estimate_mounting, gnss_velocity
+from odonetd.recorder import Record
+from odonetd.speed.labels import LabelStore
 
 FILES = ("odonet.onnx", "odonet.json", "odonet.pt")
 
@@ -124,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     wl = args.wheel_line == "on"
-    import odonet_finetune as ft
+    from odonetlab.training import finetune as ft
 
     drive = load_drive(args.drive)
     t_tail = drive.t_span_s[1] - args.test_tail_s

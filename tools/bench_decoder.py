@@ -24,13 +24,12 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from firmware_protocol import can_frames  # noqa: E402
-from firmware_protocol.imu_link import FrameDecoder, ImuSample, encode  # noqa: E402
-from odonetd.gnss.fix import FixType, GnssFix  # noqa: E402
-from odonetd.gnss.ubx_fix import encode_nav_hpposllh, encode_nav_pvt  # noqa: E402
-from odonetd.gnss.ubx_stream import UbxFramer, parse_frame  # noqa: E402
+from firmware_protocol import can_frames
+from firmware_protocol.imu_link import FrameDecoder, ImuSample, encode
+from odonetd.gnss.fix import FixType, GnssFix
+from odonetd.gnss.ubx_fix import encode_nav_hpposllh, encode_nav_pvt
+from odonetd.gnss.ubx_stream import UbxFramer, parse_frame
 
 UBX_DIR = REPO.parent / "shared" / "data" / "ubx"
 

@@ -17,9 +17,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from odonetd.data.drive import DriveError, load_drive  # noqa: E402
+from odonetd.data.drive import DriveError, load_drive
 
 
 def main(argv: list[str] | None = None) -> int:

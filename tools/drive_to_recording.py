@@ -19,10 +19,9 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from odonetd.data.drive import DriveError, load_drive  # noqa: E402
-from odonetd.io.drive_stream import StreamTiming, drive_stream, write_recording  # noqa: E402
+from odonetd.data.drive import DriveError, load_drive
+from odonetd.io.drive_stream import StreamTiming, drive_stream, write_recording
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,14 +18,14 @@ it) where that file exists, e.g. a leave-one-drive-out model that never saw the 
 drives use ``--model`` (said on stderr and in the output: ``models`` in the JSON, one line in the
 table). Every run starts as a new box from nothing (the default configuration, the mounting found
 while driving) unless ``--installation calibrated`` (the mounting of a calibration drive on the same
-drive, :func:`odonetd.evaluation.runner.calibrated_installation`) or ``offline`` (the offline
+drive, :func:`odonetlab.evaluation.runner.calibrated_installation`) or ``offline`` (the offline
 estimator's) is asked for. ``speed`` also scores the bus speed after each drive's first minute and the
 share of its valid frames flagged GNSS-aided, and gives the times the box was levelled, headed and
 its mounting coarse and fine. ``outages
 --box-state learned``: each run starts from what the core saved after a first run of the same mode
 with the same fixes (a box that has driven the car before) instead of nothing. ``outages
 --diagnose``: per outage, the network's speed error, the odometer scale/offset entering it and the
-bus speed error (:mod:`odonetd.evaluation.diagnosis`).
+bus speed error (:mod:`odonetlab.evaluation.diagnosis`).
 
 A DRIVE_DIR is a drive folder (imu.csv, gnss.csv, speed_ref.csv, meta.yaml) or a folder of them.
 Progress goes to stderr; the result (a table, or one JSON object with --json) to stdout.
@@ -43,10 +43,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
 
-from odonetd.data.drive import Drive, DriveError, find_drives, load_drive  # noqa: E402
+from odonetd.data.drive import Drive, DriveError, find_drives, load_drive
 
 DEFAULT_MODEL = Path("models/odonet.onnx")
 
@@ -83,7 +81,7 @@ def _offsets(text: str) -> list[float]:
 
 
 def _modes(text: str) -> tuple[str, ...]:
-    from odonetd.evaluation.runner import MODES
+    from odonetlab.evaluation.runner import MODES
 
     vals = tuple(v.strip() for v in text.split(",") if v.strip())
     bad = [v for v in vals if v not in MODES]
@@ -139,7 +137,7 @@ def _model_path(args: argparse.Namespace) -> Path:
 def _per_drive(args: argparse.Namespace, drives: list[Drive], load: bool = True) -> tuple[dict | None, dict | None]:
     """(drive name -> model path, the ``models`` block of the output) for --model-per-drive; (None,
     None) without it. Every model that will be used is loaded now (refused before minutes of work)."""
-    from odonetd.evaluation.runner import load_model_for, per_drive_models
+    from odonetlab.evaluation.runner import load_model_for, per_drive_models
 
     overrides = _overrides(args) if load else None  # the model contract of --config (speed.model)
     if not args.model_per_drive:
@@ -165,7 +163,7 @@ def _models_line(models: dict) -> str:
 
 
 def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
-    from odonetd.evaluation.experiments import speed_experiment
+    from odonetlab.evaluation.experiments import speed_experiment
 
     t0 = time.perf_counter()
     model_for, models = _per_drive(args, drives)  # refuse a bad model before minutes of work
@@ -175,14 +173,14 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
     if models is not None:
         res.doc["models"] = models
     if args.plots:
-        from odonetd.evaluation.plots import speed_figures
+        from odonetlab.evaluation.plots import speed_figures
 
         for p in speed_figures(res.series, Path(args.plots), res.doc):
             _progress(f"wrote {p}")
     if args.json:
         print(json.dumps(_jsonable(res.doc), indent=1, allow_nan=False))
     else:
-        from odonetd.evaluation.tables import speed_table
+        from odonetlab.evaluation.tables import speed_table
 
         print(speed_table(res.doc))
         if models is not None:
@@ -192,8 +190,8 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
 
 
 def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
-    from odonetd.evaluation.experiments import outage_experiment
-    from odonetd.evaluation.runner import MODES
+    from odonetlab.evaluation.experiments import outage_experiment
+    from odonetlab.evaluation.runner import MODES
 
     t0 = time.perf_counter()
     modes = args.modes or MODES
@@ -207,25 +205,25 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
         res.doc["models"] = models
     diag = None
     if args.diagnose and "pseudo_odo" in modes:
-        from odonetd.evaluation.diagnosis import outage_diagnosis
+        from odonetlab.evaluation.diagnosis import outage_diagnosis
 
         diag = outage_diagnosis(res, drives, "pseudo_odo")
         res.doc["diagnosis"] = diag
     if args.plots:
-        from odonetd.evaluation.plots import outage_figures
+        from odonetlab.evaluation.plots import outage_figures
 
         for p in outage_figures(res, Path(args.plots)):
             _progress(f"wrote {p}")
     if args.json:
         print(json.dumps(_jsonable(res.doc), indent=1, allow_nan=False))
     else:
-        from odonetd.evaluation.tables import outage_table
+        from odonetlab.evaluation.tables import outage_table
 
         print(outage_table(res.doc))
         if models is not None:
             print(_models_line(models))
         if diag is not None:
-            from odonetd.evaluation.diagnosis import diagnosis_table
+            from odonetlab.evaluation.diagnosis import diagnosis_table
 
             print("\npseudo_odo per outage: network / calibrated-network / bus speed error (bias m/s, integral m), "
                   "odometer scale/offset entering, standstill s (false: reference > 0.3 m/s)")
@@ -235,7 +233,7 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from odonetd.evaluation.experiments import BOX_STATES, INSTALLATIONS
+    from odonetlab.evaluation.experiments import BOX_STATES, INSTALLATIONS
 
     ap = argparse.ArgumentParser(prog="evaluate.py", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -272,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="'fresh' (default): every run starts with nothing saved (a new box); 'learned': from what the core "
                    "saved after a first run of the same mode with the same fixes (a box that has driven the car before)")
     p.add_argument("--diagnose", action="store_true", help="also the pseudo_odo per-outage speed errors and odometer "
-                   "states (odonetd.evaluation.diagnosis; JSON key diagnosis)")  # fmt: skip
+                   "states (odonetlab.evaluation.diagnosis; JSON key diagnosis)")  # fmt: skip
     p.set_defaults(func=cmd_outages)
     return ap
 
@@ -284,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR, format="  %(name)s: %(message)s", stream=sys.stderr)
     if args.command == "outages":
-        from odonetd.evaluation.schedule import check_schedule_args
+        from odonetlab.evaluation.schedule import check_schedule_args
 
         try:
             check_schedule_args(args.outage_s, args.period_s, args.offsets_s)
@@ -295,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     except DriveError as exc:
         print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
         return 2
-    from odonetd.evaluation.runner import EvaluationError
+    from odonetlab.evaluation.runner import EvaluationError
     from odonetd.params import ConfigError
 
     try:

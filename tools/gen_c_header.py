@@ -16,9 +16,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from firmware_protocol import imu_link as L  # noqa: E402
+from firmware_protocol import imu_link as L
 
 HEADER_PATH = REPO / "firmware_protocol" / "odonetd_imu.h"
 

@@ -27,10 +27,9 @@ from typing import Any, Literal, get_args, get_origin, get_type_hints
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from odonetd.config import Config, default_config  # noqa: E402
-from odonetd.params import to_mapping  # noqa: E402
+from odonetd.config import Config, default_config
+from odonetd.params import to_mapping
 
 TARGET = REPO / "systemd" / "odonetd.yaml"
 REFERENCE = REPO / "docs" / "configuration.md"

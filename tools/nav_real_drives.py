@@ -3,7 +3,7 @@
     .venv/bin/python tools/nav_real_drives.py [--drives DIR] [--only NAME ...] [--first-outage-s 30]
 
 For each drive in ../shared/data/drives (native IMU rate; configuration from the drive itself,
-see odonetd.nav.replay.drive_setup):
+see odonetlab.nav.replay.drive_setup):
 - all GNSS used: horizontal distance of the filter's antenna position from each RTK fix (RMS,
   95th percentile, max), and what the gate did with the fixes;
 - GNSS removed for 60 s every 180 s (the first outage ``--first-outage-s`` after the filter is
@@ -24,11 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from odonetd.data.drive import find_drives, load_drive  # noqa: E402
-from odonetd.nav import replay  # noqa: E402
-from odonetd.nav.config import NavConfig  # noqa: E402
+from odonetd.data.drive import find_drives, load_drive
+from odonetlab.nav import replay
+from odonetd.nav.config import NavConfig
 
 DEFAULT_DRIVES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "drives"
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from odonet.postfilters import make_study_postfilter
+from odonetlab.training.postfilters import make_study_postfilter
 from odonetd.speed.config import ModelConfig, SpeedConfig
 from odonetd.speed.model import OdoNetModel
 from odonetd.speed.pseudo_odometer import PseudoOdometer

@@ -27,23 +27,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from odonet import export, pipeline  # noqa: E402
-from odonet.train import Segment, TrainConfig, train  # noqa: E402
+from odonetlab.training import export, pipeline
+from odonetlab.training.train import Segment, TrainConfig, train
 
-from odonetd.nav.rotation import euler_to_dcm  # noqa: E402
-from odonetd.speed import metrics  # noqa: E402
-from odonetd.speed.config import ModelConfig, SpeedConfig  # noqa: E402
-from odonetd.speed.dataset import CleanedDrive, windows_at  # noqa: E402
-from odonetd.speed.labels import StoreData  # noqa: E402
-from odonetd.speed.model import OdoNetModel  # noqa: E402
+from odonetd.nav.rotation import euler_to_dcm
+from odonetlab.speed import metrics
+from odonetd.speed.config import ModelConfig, SpeedConfig
+from odonetlab.speed.dataset import CleanedDrive, windows_at
+from odonetd.speed.labels import StoreData
+from odonetd.speed.model import OdoNetModel
 
 CAR2 = "gnssimu_drive0708a"
 TEST_TAIL_S = 90.0
@@ -236,7 +234,7 @@ def lag_s(est: np.ndarray, ref: np.ndarray, rate: float = 50.0, max_lag: int = 1
 
 
 def part_filters(scored: list[pipeline.Scored]) -> dict:
-    from odonet.postfilters import design_fir_lowpass, response_edges
+    from odonetlab.training.postfilters import design_fir_lowpass, response_edges
 
     p = pipeline.pool_scored(scored)
     out = {}
@@ -269,7 +267,7 @@ def part_filter_grid(out_dir: Path) -> dict:
     (scored_*.npz of lodo and single): RMSE against the cleaned reference, pooled."""
     import itertools
 
-    from odonet.postfilters import KalmanSpeed
+    from odonetlab.training.postfilters import KalmanSpeed
     from odonetd.speed.postfilter import KalmanImuSpeed, filter_series
 
     files = sorted(out_dir.glob("scored_lodo_*.npz")) + sorted(out_dir.glob("scored_single_*.npz"))
@@ -309,7 +307,7 @@ def gnss_forward_speed(cd: CleanedDrive, drive_path: Path, source: str = "auto")
     try:
         if source == "rtk":
             raise LookupError("RTK velocity asked for")
-        from odonetd.speed.dataset import run_navigator
+        from odonetlab.speed.dataset import run_navigator
 
         sols = run_navigator(d, cd.compensation.C_bv, every=2)
         ts = np.array([s.t_s for s in sols])
@@ -338,7 +336,7 @@ def gnss_forward_speed(cd: CleanedDrive, drive_path: Path, source: str = "auto")
 
 
 def part_adapt(cds, work, cfg, reuse, minutes=(1.0, 2.0, 2.9)):
-    import odonet_finetune as ft
+    from odonetlab.training import finetune as ft
 
     wid = [n for n in cds if n.startswith("wid")]
     base = get_model(work, "wid-only", cds, wid, None, cfg, reuse)

@@ -13,7 +13,7 @@ drives most (reversing faster than ``min_speed_mps`` is rare). The rotation is t
 ``C_bv = [x_v; y_v; z_v]`` (rows: the vehicle axes in body coordinates, ``y_v = z_v x x_v``), status
 coarse, and the filter's two mounting states refine pitch and heading from then on (u-blox reports
 the same stages of its IMU-mount alignment). This is the online counterpart of
-:func:`odonetd.nav.mounting.estimate_mounting`, which needs the whole drive.
+:func:`odonetlab.nav.mounting.estimate_mounting`, which needs the whole drive.
 
 The installer's prior, where one is given (``nav.mounting.axes``: "x forward, z up", "x backward,
 z down" for a sensor upside down and turned, ...), is turned into ``C_bv`` by :func:`axes_to_dcm`.

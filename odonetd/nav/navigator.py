@@ -392,7 +392,7 @@ class Navigator:
         self._push(float(t_s), "stationary", bool(stationary))
 
     def set_mounting(self, C_bv: Array, status: MountingStatus, sd_rad: tuple[float, float] | None = None) -> None:
-        """Replace the mounting estimate (e.g. from :mod:`odonetd.nav.mounting`) and its status."""
+        """Replace the mounting estimate (e.g. from :mod:`odonetlab.nav.mounting`) and its status."""
         C_bv = np.asarray(C_bv, dtype=float)
         if C_bv.shape != (3, 3) or not np.allclose(C_bv @ C_bv.T, np.eye(3), atol=1e-6) or np.linalg.det(C_bv) < 0:
             raise ValueError(f"set_mounting: C_bv is not a rotation matrix: {C_bv.tolist()}")

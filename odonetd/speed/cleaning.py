@@ -40,7 +40,7 @@ N_CHANNELS = len(CHANNELS)
 
 SAMPLE_RATE_HZ = 50.0
 # The network's window, 50 samples = 1 s at 50 Hz (the paper's). The default of the trainer
-# (tools/odonet/net.py ArchSpec.window), of the daemon's expectation (speed.model.window) and of the
+# (odonetlab/training/net.py ArchSpec.window), of the daemon's expectation (speed.model.window) and of the
 # datasets; a model of another window runs with speed.model.window set to its card's (2 s was
 # studied: docs/studies/model-studies.md "Window length").
 WINDOW_SAMPLES = 50

@@ -5,7 +5,7 @@
   bias and pitch mounting error) is a random walk, and the raw network speed corrects both: the
   IMU carries the fast part with no delay, the network the slow part. The paper's 64th-order FIR
   (0.64 s of delay) and a speed-only Kalman filter are kept for comparison with the studies
-  (``tools/odonet/postfilters.py``).
+  (``odonetlab/training/postfilters.py``).
 - :class:`PassThrough` (``none``): the network speed as it is, clamped.
 
 A filter is causal, takes one sample per call (``step(speed_raw_mps, f_forward_mps2)``), clamps

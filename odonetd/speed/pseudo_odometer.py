@@ -49,7 +49,7 @@ class PseudoOdoCounters:
 class PseudoOdometer:
     def __init__(self, model: SpeedPredictor, cfg: SpeedConfig, postfilter=None) -> None:
         """``postfilter``: a filter object in place of the one ``cfg.postfilter`` names (studies
-        compare other filters through this same class, tools/odonet/postfilters.py)."""
+        compare other filters through this same class, odonetlab/training/postfilters.py)."""
         self.model = model
         self.cfg = cfg
         self.window = RingWindow(cfg.model.window, len(cfg.model.channels))

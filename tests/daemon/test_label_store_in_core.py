@@ -131,8 +131,7 @@ def test_replay_cli_harvests_labels_for_finetuning(harvest, tmp_path):
     _, _, store, ref_data, *_ = harvest
     assert len(data) == store.counters.kept  # the same samples as the in-process core
     assert np.allclose(data.label_mps, ref_data.label_mps, atol=1e-3)
-    sys.path.insert(0, str(REPO / "tools"))
-    from odonet_finetune import split_store  # noqa: E402
+    from odonetlab.training.finetune import split_store
 
     train, held = split_store(data, 0.25)
     assert len(train) > 500 and len(held) > 100  # enough windows for the fine-tuning's safeguards

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from odonetd.data.drive import load_drive
-from odonetd.evaluation.schedule import drive_first_fix_s
+from odonetlab.evaluation.schedule import drive_first_fix_s
 from odonetd.sim import GnssConfig, ImuErrors, LeverArms, Scenario, accelerate, brake, cruise, simulate, stop, to_drive_folder, turn
 from odonetd.speed.cleaning import WINDOW_SAMPLES
 
@@ -144,7 +144,7 @@ def test_speed_json_keys_and_known_errors(sim_drive, speed_run):
 
 
 def test_speed_table(speed_run):
-    from odonetd.evaluation.tables import speed_table
+    from odonetlab.evaluation.tables import speed_table
 
     doc = json.loads(speed_run[0].stdout)
     text = speed_table(doc)
@@ -222,7 +222,7 @@ def test_outages_json_schedule_and_known_truth_offset(sim_drive, const_model, tm
     rms = lambda rs: math.sqrt(sum(r["max_h_err_m"] ** 2 for r in rs) / len(rs))  # noqa: E731
     assert doc["modes"]["ref_odo"]["rms_max_h_err_m"] == pytest.approx(rms(ref))
     assert red == pytest.approx(100 * (1 - rms(ref) / rms(nhc)))
-    from odonetd.evaluation.tables import outage_table
+    from odonetlab.evaluation.tables import outage_table
 
     text = outage_table(doc)
     assert "NHC only" in text and "12.31" in text and f"{doc['modes']['ref_odo']['rms_max_h_err_m']:.2f}" in text
@@ -354,7 +354,7 @@ def test_model_per_drive_bad_folder_and_bad_model(sim_drive, const_model, tmp_pa
 
 
 def test_per_drive_models_choice(tmp_path):
-    from odonetd.evaluation.runner import per_drive_models
+    from odonetlab.evaluation.runner import per_drive_models
 
     (tmp_path / "lodo-a").mkdir()
     (tmp_path / "lodo-a" / "odonet.onnx").write_bytes(b"x")

@@ -1,5 +1,5 @@
 """The evaluation's calibrated installation: the mounting a calibration drive leaves the navigator with
-(:func:`odonetd.evaluation.runner.calibrated_installation`), on a simulated drive whose mounting is known."""
+(:func:`odonetlab.evaluation.runner.calibrated_installation`), on a simulated drive whose mounting is known."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from odonetd.data.drive import load_drive
-from odonetd.evaluation.runner import calibrated_installation, installation_for
+from odonetlab.evaluation.runner import calibrated_installation, installation_for
 from odonetd.nav.rotation import dcm_to_euler, euler_to_dcm
 from odonetd.sim import GnssConfig, ImuErrors, LeverArms, Scenario, accelerate, brake, cruise, simulate, stop, to_drive_folder, turn
 
@@ -71,8 +71,8 @@ def test_the_calibration_uses_only_the_fixes_it_is_given(drive):
 def test_a_learned_box_state_starts_each_run_from_what_a_first_run_saved(drive):
     """``box_state="learned"``: each scored run starts from the state the core saved at the end of a
     first run of the same mode with the same fixes (a box that has driven the car before)."""
-    from odonetd.evaluation.experiments import outage_experiment
-    from odonetd.evaluation.runner import run_drive
+    from odonetlab.evaluation.experiments import outage_experiment
+    from odonetlab.evaluation.runner import run_drive
 
     calls = []
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from odonetd.evaluation.metrics import (
+from odonetlab.evaluation.metrics import (
     MIN_DISTANCE_M,
     comparable,
     antenna_ned,
@@ -19,7 +19,7 @@ from odonetd.evaluation.metrics import (
     outage_row,
     reduction_pct,
 )
-from odonetd.evaluation.schedule import Outage
+from odonetlab.evaluation.schedule import Outage
 from odonetd.nav import earth
 from odonetd.sim import GnssConfig, ImuErrors, LeverArms, simulate
 

@@ -9,8 +9,8 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from odonetd.evaluation.experiments import SpeedSeries  # noqa: E402
-from odonetd.evaluation.plots import scored_what, speed_figures, trained_on  # noqa: E402
+from odonetlab.evaluation.experiments import SpeedSeries  # noqa: E402
+from odonetlab.evaluation.plots import scored_what, speed_figures, trained_on  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "models" / "odonet.onnx"
@@ -44,7 +44,7 @@ def test_speed_figures_are_written_with_their_titles(tmp_path):
 
     plt.Figure.savefig = savefig
     try:
-        paths = speed_figures([s], tmp_path, {"installation": "new", "drives": [{"name": "wid_trial02", "installation": "new", "model": str(MODEL)}]})
+        paths = speed_figures([s], tmp_path, {"installation": "new", "drives": [{"name": "wid_trial02", "installation": {"mounting_status": "none"}, "model": str(MODEL)}]})
     finally:
         plt.Figure.savefig = real_savefig
     assert [p.name for p in paths] == ["speed_wid_trial02.png", "speed_error_distribution.png"]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from odonetd.data.drive import load_drive
-from odonetd.evaluation.schedule import (
+from odonetlab.evaluation.schedule import (
     Outage,
     drive_first_fix_s,
     drive_outages,

@@ -1,4 +1,4 @@
-"""Offline mounting estimation and the IMU-only stationary detector (odonetd.nav.mounting).
+"""Offline mounting estimation and the IMU-only stationary detector (odonetlab.nav.mounting).
 
 On the simulator the true mounting is known; on gnssimu_drive0708a the publisher's values are
 the reference; on the WID drives (one car, one sensor, mount unknown) the estimates are compared
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from odonetd.data.drive import load_drive
-from odonetd.nav.mounting import (
+from odonetlab.nav.mounting import (
     estimate_mounting,
     gnss_velocity,
     mounting_from_meta,

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from odonetd.nav.config import LeverArmConfig, NavConfig
-from odonetd.nav.mounting import rotation_error
+from odonetlab.nav.mounting import rotation_error
 from odonetd.sim import GnssConfig, ImuErrors, simulate
 
 from nav_simrun import rms, run

@@ -1,7 +1,7 @@
 """The Navigator on every real drive in ../shared/data/drives (native IMU rate).
 
-Configuration comes from each drive itself (odonetd.nav.replay.drive_setup): the offline mounting
-estimate of odonetd.nav.mounting, the IMU noise measured at a standstill, meta.yaml's antenna lever
+Configuration comes from each drive itself (odonetlab.nav.replay.drive_setup): the offline mounting
+estimate of odonetlab.nav.mounting, the IMU noise measured at a standstill, meta.yaml's antenna lever
 arm. The tables for the report (all-GNSS agreement, 60 s outages NHC-only vs reference speed as
 odometer) are printed by ``tools/nav_real_drives.py``; the outage test here runs with
 ``ODONETD_SLOW=1``.
@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 from odonetd.data.drive import load_drive
-from odonetd.nav import replay
-from odonetd.nav.replay import consistent_fixes
-from odonetd.nav.mounting import mounting_from_meta
+from odonetlab.nav import replay
+from odonetlab.nav.replay import consistent_fixes
+from odonetlab.nav.mounting import mounting_from_meta
 from odonetd.nav.rotation import dcm_to_quat, quat_to_rotvec
 
 DEG = math.pi / 180.0
@@ -67,7 +67,7 @@ def test_all_gnss_positions_agree_with_rtk(all_gnss):
 def test_gnssimu_mounting_agrees_with_publisher(all_gnss):
     """gnssimu_drive0708a: the publisher's C_bv is roll/pitch/yaw 180/0/180 deg composed with a
     misalignment of 0/-6.79/5.35 deg as ``C_bv = euler(misalignment) @ euler(orientation)``
-    (odonetd.nav.mounting.mounting_from_meta; the other order, or the transposes, disagree with the
+    (odonetlab.nav.mounting.mounting_from_meta; the other order, or the transposes, disagree with the
     data by several degrees). After the drive, the online-refined mounting agrees with it within
     1 deg in pitch and heading (the vehicle y and z components of the error rotation); roll, which
     NHC cannot observe, within 2 deg. Measured: see the printout."""

@@ -1,16 +1,12 @@
-"""Fixtures of the speed tests: the tools/ folder on sys.path, the committed model, a cleaned drive."""
+"""Fixtures of the speed tests: the committed model, a cleaned drive."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-TOOLS = REPO / "tools"
-if str(TOOLS) not in sys.path:
-    sys.path.insert(0, str(TOOLS))
 
 MODELS = REPO / "models"
 
@@ -26,7 +22,7 @@ def committed_model() -> tuple[Path, Path]:
 @pytest.fixture(scope="session")
 def car2_clean(drives_dir: Path):
     """gnssimu_drive0708a resampled, compensated and labelled (the real cleaning)."""
-    from odonetd.speed.dataset import clean_drive
+    from odonetlab.speed.dataset import clean_drive
 
     path = drives_dir / "gnssimu_drive0708a"
     if not path.is_dir():

@@ -125,7 +125,7 @@ def test_real_drive_is_cleaned_into_the_vehicle_frame(car2_clean):
 def test_reference_spikes_are_cleaned(drives_dir):
     """WID's speed_ref has RTK-jump spikes of several m/s; the label must not (README of the data)."""
     from odonetd.data.drive import load_drive
-    from odonetd.speed.dataset import clean_reference, label_speed
+    from odonetlab.speed.dataset import clean_reference, label_speed
 
     d = load_drive(drives_dir / "wid_trial07")
     t = np.arange(d.speed_ref.t_s[0], d.speed_ref.t_s[-1], 0.02)

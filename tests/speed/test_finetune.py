@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import odonet_finetune as ft
+from odonetlab.training import finetune as ft
 from odonetd.speed.config import LabelStoreConfig, ModelConfig
 from odonetd.speed.labels import LabelStore, load_store
 from odonetd.speed.model import OdoNetModel, sha256_file

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from odonetd.speed.config import ModelConfig, SpeedConfig
-from odonetd.speed.dataset import windows_at
+from odonetlab.speed.dataset import windows_at
 from odonetd.speed.model import ModelError, OdoNetModel
 from odonetd.speed.postfilter import filter_series, make_postfilter
 from odonetd.speed.pseudo_odometer import PseudoOdometer

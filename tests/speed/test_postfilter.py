@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from odonet.postfilters import (
+from odonetlab.training.postfilters import (
     FirFilter,
     KalmanSpeed,
     design_fir_lowpass,

@@ -157,7 +157,7 @@ def test_the_navigators_measurement_is_the_filtered_speed_at_its_own_instant():
     """The pseudo-odometer measurement is the post-filtered speed at the instant it refers to (a study
     filter with a delay, the paper's FIR, shifts it back by its group delay); the standstill flag is
     the filtered speed's."""
-    from odonet.postfilters import make_study_postfilter  # tools/ is on sys.path (conftest.py)
+    from odonetlab.training.postfilters import make_study_postfilter
     from odonetd.speed.config import SpeedConfig
     from odonetd.speed.pseudo_odometer import PseudoOdometer
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from odonetd.speed import metrics
+from odonetlab.speed import metrics
 
 
 def test_rmse_mae_ignore_nan():

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 import torch
 
-from odonet import pipeline
-from odonet.net import ArchSpec
-from odonet.train import Segment, TrainConfig, train
+from odonetlab.training import pipeline
+from odonetlab.training.net import ArchSpec
+from odonetlab.training.train import Segment, TrainConfig, train
 
 def test_same_seed_same_model(car2_clean):
     cfg = dataclasses.replace(TrainConfig(), epochs=2, arch=ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8)))
@@ -54,11 +54,11 @@ def test_training_uses_the_architectures_window(car2_clean, tmp_path):
     """A window other than the shipped one: the windows the trainer gathers are the net's length,
     end at their label's sample, the validation guard grows with them, and the exported model's
     card and ONNX input carry that window, which the daemon loads only when configured for it."""
-    from odonet.train import _Pool, block_split
+    from odonetlab.training.train import _Pool, block_split
 
     from odonetd.speed.cleaning import WINDOW_SAMPLES
     from odonetd.speed.config import ModelConfig, SpeedConfig
-    from odonetd.speed.dataset import windows_at
+    from odonetlab.speed.dataset import windows_at
     from odonetd.speed.model import ModelError, OdoNetModel
     from odonetd.speed.pseudo_odometer import PseudoOdometer
 
@@ -99,7 +99,7 @@ def test_training_uses_the_architectures_window(car2_clean, tmp_path):
 
 def test_window_study_test_names():
     """tools/odonet_window_study.py: a test drive left out whole, or only its tail (a car with one drive)."""
-    import odonet_window_study as study
+    from odonetlab.studies import window_study as study
 
     assert study._parse_test("wid_trial02") == ("wid_trial02", None)
     assert study._parse_test("gnssimu_drive0708a:tail=90") == ("gnssimu_drive0708a", 90.0)
@@ -116,8 +116,8 @@ def test_weight_average_is_the_polyak_recursion(car2_clean):
     """``ema_decay``: the average follows ``a <- d_k a + (1 - d_k) w`` with the ramped decay
     ``d_k = min(d, (1 + k) / (10 + k))``, integer buffers are copied, the live weights train as
     without averaging, and the model that comes back is the average that validated best."""
-    from odonet.net import OdoNet
-    from odonet.train import SPEED_SCALE, _Pool, _WeightAverage, block_split, predict_pool
+    from odonetlab.training.net import OdoNet
+    from odonetlab.training.train import SPEED_SCALE, _Pool, _WeightAverage, block_split, predict_pool
 
     small = ArchSpec(conv_channels=(8, 8, 8, 8), fc_units=(16, 8))
     net = OdoNet(small)
@@ -159,8 +159,8 @@ def test_weight_average_is_the_polyak_recursion(car2_clean):
 def test_trainer_augmentation_overrides(capsys):
     """tools/odonet_train.py --aug FIELD=VALUE: an ablation of one augmentation, the rest as shipped;
     a field that does not exist or a value of the wrong type is refused with the field named."""
-    import odonet_train
-    from odonet.train import AugSpec
+    from odonetlab.training import train_cli as odonet_train
+    from odonetlab.training.train import AugSpec
 
     got = odonet_train._aug_overrides(["vib_gain=0", "roll_any_fraction=0.5", "enabled=true"])
     assert got == dataclasses.replace(AugSpec(), vib_gain=0.0, roll_any_fraction=0.5)

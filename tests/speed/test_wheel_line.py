@@ -191,8 +191,8 @@ def test_core_on_a_real_drive_learns_k_and_feeds_the_navigator():
     by itself reads this outage well (bus RMSE 0.10 m/s, line-aided 0.16), with the one before badly
     (0.37); line only / neither: 0.167 / 0.356 m/s with either model."""
     from odonetd.data.drive import load_drive
-    from odonetd.evaluation.runner import run_drive
-    from odonetd.evaluation.schedule import drive_outages, gnss_keep_mask, sequence_outages
+    from odonetlab.evaluation.runner import run_drive
+    from odonetlab.evaluation.schedule import drive_outages, gnss_keep_mask, sequence_outages
 
     drive = load_drive(DRIVES / "wid_trial02")
     outages = sequence_outages(drive_outages(drive, 60.0, 180.0, [60.0]), 1)
@@ -269,10 +269,7 @@ def test_the_line_on_a_real_drive():
     """tools/wheel_line_report.py on wid_trial02: k learned from the first half is the WID car's
     0.55 Hz per m/s, and along a track 0.6 m/s off (0.01 m/s^2 drift) the line's speed is right
     to a few cm/s (median) in the second half."""
-    import sys
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
-    from wheel_line_report import drive_report
+    from odonetlab.studies.wheel_line_report import drive_report
 
     r = drive_report(DRIVES / "wid_trial02", 0.6, 0.01)
     assert 0.54 <= r["k_hz_per_mps"] <= 0.56, r

@@ -1,6 +1,6 @@
 """Training OdoNet on cleaned drives (torch, CPU, reproducible from a seed).
 
-Data: :func:`odonetd.speed.dataset.clean_drive` (the same cleaning the daemon runs), windows of
+Data: :func:`odonetlab.speed.dataset.clean_drive` (the same cleaning the daemon runs), windows of
 ``ArchSpec.window`` samples (50 = 1 s), the cleaned reference speed at the window's end as label, MSE on speed / 30, Adam,
 large batches, early stopping on a validation split made of whole time blocks (no window of the
 validation blocks overlaps one used for training: a guard of one window is dropped at each
@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
-from odonetd.speed.dataset import CleanedDrive
+from odonetlab.speed.dataset import CleanedDrive
 
 from .net import ArchSpec, OdoNet, param_count
 

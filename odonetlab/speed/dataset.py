@@ -137,14 +137,14 @@ def clean_reference(
 def label_speed(drive: Drive, t_s: np.ndarray, max_gap_s: float = 0.6) -> np.ndarray:
     """The training label at ``t_s``: a GNSS speed robust to position jumps.
 
-    The 3D speed of :func:`odonetd.nav.mounting.gnss_velocity` (the receiver's velocity where
+    The 3D speed of :func:`odonetlab.nav.mounting.gnss_velocity` (the receiver's velocity where
     published, as in gnssimu_drive0708a whose speed_ref is its norm; else a local line fit to
     the positions after dropping fixes that imply an acceleration above 8 m/s^2, which removes
     the RTK jumps that make the 0.8 s-long spikes of several m/s in WID's speed_ref), then
     :func:`clean_reference` (Hampel test, impossible accelerations). ``nan`` (no label, the
     window is not used) where no valid velocity lies within ``max_gap_s``.
     """
-    from odonetd.nav import mounting
+    from odonetlab.nav import mounting
 
     v_n, ok = mounting.gnss_velocity(drive.gnss.t_s, drive.gnss.llh_rad, drive.gnss.v_n)
     tg = drive.gnss.t_s[ok]
@@ -164,9 +164,9 @@ BiasSource = str  # "stationary" | "navigator" | "auto"
 
 
 def drive_mounting(drive: Drive):
-    """:func:`odonetd.nav.mounting.estimate_mounting` on the drive (GNSS velocity from the receiver
-    where published, else from the positions with :func:`odonetd.nav.mounting.gnss_velocity`)."""
-    from odonetd.nav import mounting
+    """:func:`odonetlab.nav.mounting.estimate_mounting` on the drive (GNSS velocity from the receiver
+    where published, else from the positions with :func:`odonetlab.nav.mounting.gnss_velocity`)."""
+    from odonetlab.nav import mounting
 
     v_n, _ = mounting.gnss_velocity(drive.gnss.t_s, drive.gnss.llh_rad, drive.gnss.v_n)
     return mounting.estimate_mounting(
@@ -183,15 +183,15 @@ def drive_compensation(drive: Drive, t50: np.ndarray, w50: np.ndarray, f50: np.n
       the drive with that mounting; its gyro and accel bias estimates, median over the second
       half of the run (the daemon uses the filter's online estimates);
     - ``"stationary"``: the gyro bias is the mean rate over the stationary periods
-      (:func:`odonetd.nav.mounting.stationary_mask`), the accel bias zero;
+      (:func:`odonetlab.nav.mounting.stationary_mask`), the accel bias zero;
     - ``"auto"``: ``"stationary"`` (the navigator's bias estimates on the WID drives were not
       yet plausible when the committed model was trained: see the model card's drive entries).
     """
-    from odonetd.nav import mounting
+    from odonetlab.nav import mounting
 
     est = drive_mounting(drive)
     C_bv = np.asarray(est.C_bv, dtype=float)
-    msrc = "odonetd.nav.mounting.estimate_mounting"
+    msrc = "odonetlab.nav.mounting.estimate_mounting"
     if source == "navigator":
         gb, ab = navigator_biases(drive, C_bv)
         return Compensation(C_bv, gb, ab, msrc, "navigator (median of the second half)")

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from odonetd.data.drive import find_drives, load_drive
-from odonetd.speed import metrics
+from odonetlab.speed import metrics
 from odonetd.speed.config import SpeedConfig
 from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
-from odonetd.speed.dataset import CleanedDrive, clean_drive, windows_at
+from odonetlab.speed.dataset import CleanedDrive, clean_drive, windows_at
 from odonetd.speed.postfilter import filter_series
 
 from . import export
@@ -156,7 +156,7 @@ def write_model(result: TrainResult, cds: dict[str, CleanedDrive], out_dir: Path
         "best_epoch": result.best_epoch,
         "seconds": round(result.seconds, 1),
         "loss_curve": curve.name,
-        "label": "odonetd.speed.dataset.label_speed: 3D GNSS speed robust to position jumps (receiver velocity "
+        "label": "odonetlab.speed.dataset.label_speed: 3D GNSS speed robust to position jumps (receiver velocity "
         "where published, else a line fit to the positions after dropping fixes implying > 8 m/s^2), Hampel "
         "3 sigma over +-1 s, accelerations > 4 m/s^2 rejected; interpolated to the window end; none within 0.6 s "
         "of no valid velocity",

@@ -5,14 +5,14 @@
 - :func:`outage_experiment`: mimic GNSS outages, three aiding modes, the maximum horizontal error
   at the antenna per outage and its RMS over outages (paper Table VI, Fig. 12).
 
-Both run the drives through :func:`odonetd.evaluation.runner.run_drive` (the daemon's processing
+Both run the drives through :func:`odonetlab.evaluation.runner.run_drive` (the daemon's processing
 core) and also return the traces, for the figures. ``installation``: ``"new"`` (default) starts
-every run as a new box with the default configuration (:func:`odonetd.evaluation.runner.new_installation`:
+every run as a new box with the default configuration (:func:`odonetlab.evaluation.runner.new_installation`:
 mounting unknown, found while driving; lever arms zero; default IMU noise); ``"calibrated"`` gives
 every run the mounting of a calibration drive with the fixes that run gets
-(:func:`odonetd.evaluation.runner.calibrated_installation`: an installer who drove the car once and
+(:func:`odonetlab.evaluation.runner.calibrated_installation`: an installer who drove the car once and
 kept the state, plus the lever arms and the IMU noise taken from the drive itself), ``"offline"``
-the offline estimate from the whole drive (:func:`odonetd.evaluation.runner.installation_for`). ``box_state`` (outages): ``"fresh"`` (default)
+the offline estimate from the whole drive (:func:`odonetlab.evaluation.runner.installation_for`). ``box_state`` (outages): ``"fresh"`` (default)
 starts every run with nothing saved, a new box; ``"learned"`` starts it from what the core saved at
 the end of a first run of the same mode with the same fixes (biases, mounting, odometer calibration,
 the wheel line's k and channel weights: a box that has driven the car once before, on this drive
@@ -29,12 +29,12 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from odonetd.data.drive import Drive
-from odonetd.evaluation import metrics
-from odonetd.evaluation.runner import (
+from odonetlab.evaluation import metrics
+from odonetlab.evaluation.runner import (
     MODES, Installation, RunTrace, calibrated_installation, installation_for, new_installation, run_drive,
 )  # fmt: skip
-from odonetd.evaluation.schedule import Outage, drive_first_fix_s, drive_outages, gnss_keep_mask, sequence_outages
-from odonetd.speed import metrics as speed_metrics
+from odonetlab.evaluation.schedule import Outage, drive_first_fix_s, drive_outages, gnss_keep_mask, sequence_outages
+from odonetlab.speed import metrics as speed_metrics
 
 Array = np.ndarray
 ProgressFn = Callable[[str], None]
@@ -247,7 +247,7 @@ def outage_experiment(
     installation: str = "new",
     box_state: str = "fresh",
 ) -> OutageResult:
-    """The outage evaluation (see :mod:`odonetd.evaluation.metrics` for the metric).
+    """The outage evaluation (see :mod:`odonetlab.evaluation.metrics` for the metric).
 
     ``model_for``: drive name -> model for the ``pseudo_odo`` runs on that drive instead of
     ``model_path``; each drive's entry in ``drives`` names the model it used (``model``).

@@ -2,7 +2,7 @@
 
     rows = outage_diagnosis(result, drives, mode="pseudo_odo")
 
-For each outage of ``mode`` (an :class:`odonetd.evaluation.experiments.OutageResult` run with its
+For each outage of ``mode`` (an :class:`odonetlab.evaluation.experiments.OutageResult` run with its
 traces), against the drive's reference speed, over the outage ``[start, end)``:
 
 - ``net_bias_mps`` / ``net_rmse_mps`` / ``net_int_m``: the network's filtered speed error (at the

@@ -14,7 +14,7 @@
 - ``bus_speed_rmse``: the error of the speed the daemon puts on CAN against the reference speed,
   at the speed frames' times inside the outage; pooled over all outage samples for the mode.
 
-Speed metrics (RMSE, MAE, bins, zero-velocity confusion) are :mod:`odonetd.speed.metrics`.
+Speed metrics (RMSE, MAE, bins, zero-velocity confusion) are :mod:`odonetlab.speed.metrics`.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from odonetd.nav import earth
-from odonetd.evaluation.schedule import Outage
-from odonetd.speed import metrics as speed_metrics
+from odonetlab.evaluation.schedule import Outage
+from odonetlab.speed import metrics as speed_metrics
 
 Array = np.ndarray
 

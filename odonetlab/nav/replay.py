@@ -209,7 +209,7 @@ def measured_imu_noise(drive: Drive, stationary: Array) -> tuple[float, float]:
 def drive_setup(drive: Drive, base: NavConfig | None = None) -> DriveSetup:
     """The configuration used for a recorded drive, all derived from the drive itself:
 
-    - mounting: the offline estimate of :func:`odonetd.nav.mounting.estimate_mounting` (GNSS
+    - mounting: the offline estimate of :func:`odonetlab.nav.mounting.estimate_mounting` (GNSS
       velocity, or velocity from positions), status coarse, its pitch/yaw sigmas (at least 0.5 deg);
       the wheel point from its estimated IMU-to-rear-axle distance;
     - IMU noise: the larger of the defaults and the measured in-vehicle noise (:func:`measured_imu_noise`);
@@ -217,7 +217,7 @@ def drive_setup(drive: Drive, base: NavConfig | None = None) -> DriveSetup:
     """
     import dataclasses
 
-    from odonetd.nav import mounting
+    from odonetlab.nav import mounting
 
     base = base or NavConfig()
     t, W, A = drive.imu.t_s, drive.imu.omega_ib_b, drive.imu.f_ib_b

@@ -18,14 +18,14 @@ Aiding modes, all configuration of the same core:
   (``speed.wheel_line``) where it is enabled.
 - ``nhc``: the core without a model (``ProcessingCore(cfg, None)``: no pseudo-odometer) and without the
   wheel line; ZUPT/ZARU
-  from the IMU-only detector :func:`odonetd.nav.mounting.stationary_mask` on the 50 Hz samples,
+  from the IMU-only detector :func:`odonetlab.nav.mounting.stationary_mask` on the 50 Hz samples,
   given through :meth:`ProcessingCore.set_stationary` (the detector is the offline, centred-window
   one: half a second of look-ahead, which if anything favours this baseline).
 - ``ref_odo``: as ``nhc``, plus the drive's reference speed at its own sample times as a wheel
   odometer (``nav.odometer.wheel_sigma_mps``, 0.1 m/s) through :meth:`ProcessingCore.add_wheel_speed`.
 
 The installation (what an installer would configure, :func:`installation_for`): the mounting from
-the offline estimator on the drive (:func:`odonetd.speed.dataset.drive_mounting`, the one the
+the offline estimator on the drive (:func:`odonetlab.speed.dataset.drive_mounting`, the one the
 training data are cleaned with), status ``coarse`` with the online refinement on; the lever arms
 from meta.yaml where it states them (the simulator's ``sim:`` block, or a publisher's "lever arms
 (forward, right, down) IMU [..] m, GNSS antenna [..] m"), else zero.
@@ -175,7 +175,7 @@ def installation_for(drive: Drive) -> Installation:
     hit = _INSTALL_CACHE.get(key)
     if hit is not None:
         return hit
-    from odonetd.speed.dataset import drive_mounting
+    from odonetlab.speed.dataset import drive_mounting
 
     try:
         est = drive_mounting(drive)
@@ -185,8 +185,8 @@ def installation_for(drive: Drive) -> Installation:
     # the IMU noise in the running car (engine vibration), as nav.replay.drive_setup configures it:
     # the defaults' ARW of 1 deg/sqrt(h) is 3.5x too small on gnssimu, and the covariance collapses
     from odonetd.nav.config import ImuNoiseConfig
-    from odonetd.nav.mounting import stationary_mask
-    from odonetd.nav.replay import measured_imu_noise
+    from odonetlab.nav.mounting import stationary_mask
+    from odonetlab.nav.replay import measured_imu_noise
 
     arw, vrw = measured_imu_noise(drive, stationary_mask(drive.imu.t_s, drive.imu.omega_ib_b, drive.imu.f_ib_b))
     dflt = ImuNoiseConfig()
@@ -195,7 +195,7 @@ def installation_for(drive: Drive) -> Installation:
         mounting_status="coarse",
         lever_gnss_v=np.zeros(3) if ant is None else ant,
         lever_wheel_v=np.zeros(3) if wheel is None else wheel,
-        source={"mounting_source": "odonetd.speed.dataset.drive_mounting", "lever_source": src},
+        source={"mounting_source": "odonetlab.speed.dataset.drive_mounting", "lever_source": src},
         arw_deg_per_sqrt_h=max(dflt.arw_deg_per_sqrt_h, arw),
         vrw_mps_per_sqrt_h=max(dflt.vrw_mps_per_sqrt_h, vrw),
     )
@@ -333,7 +333,7 @@ def per_drive_models(
 
 def imu_stationary_mask(drive: Drive) -> tuple[Array, Array]:
     """(t, flag) of the IMU-only zero-velocity detector on the drive's 50 Hz samples (drive time)."""
-    from odonetd.nav.mounting import stationary_mask
+    from odonetlab.nav.mounting import stationary_mask
     from odonetd.speed.cleaning import resample
 
     t50, x = resample(drive.imu.t_s, np.column_stack([drive.imu.omega_ib_b, drive.imu.f_ib_b]))

@@ -18,7 +18,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from odonetd.evaluation.experiments import OutageResult, SpeedSeries
+from odonetlab.evaluation.experiments import OutageResult, SpeedSeries
 
 MODE_COLORS = {"nhc": "tab:red", "pseudo_odo": "tab:blue", "ref_odo": "tab:green"}
 MODE_LABELS = {"nhc": "NHC only", "pseudo_odo": "pseudo-odometer", "ref_odo": "wheel odometer (ref)"}
@@ -90,7 +90,7 @@ def speed_figures(series: Sequence[SpeedSeries], out_dir: Path, doc: Mapping[str
         a1.plot(s.t_bus_s - t0, s.bus, "-", color="tab:green", lw=0.8, label="on the CAN bus (filter's fused speed)")
         a1.set_ylabel("forward speed (m/s)")
         a1.legend(loc="upper right", fontsize=8)
-        a1.set_title(f"{s.name}: forward speed, all GNSS used\n{scored_what(s.name, info.get('installation'), info.get('model'))}",
+        a1.set_title(f"{s.name}: forward speed, all GNSS used\n{scored_what(s.name, (doc or {}).get('installation'), info.get('model'))}",
                      fontsize=10)  # fmt: skip
         a2.plot(s.t_net_s - t0, s.raw - s.truth_raw, "-", color="tab:orange", lw=0.6, alpha=0.8, label="network, raw")
         a2.plot(s.t_net_s - t0, s.filtered - s.truth_filtered, "-", color="tab:blue", lw=1.0, label="network, post-filtered")
@@ -197,7 +197,7 @@ def outage_figures(result: OutageResult, out_dir: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         d = info.get(drive, {})
-        fig.suptitle(f"{drive}, outage sequence {seq}: {scored_what(drive, d.get('installation'), d.get('model'))}", fontsize=10)
+        fig.suptitle(f"{drive}, outage sequence {seq}: {scored_what(drive, doc.get('installation'), d.get('model'))}", fontsize=10)
         ax.set_title("estimated antenna paths while GNSS is withheld (outage start marked)", fontsize=9)
         ae.set_xlabel("time since the outage began (s)")
         ae.set_ylabel("horizontal error at the antenna (m)")

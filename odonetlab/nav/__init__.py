@@ -1,0 +1,1 @@
+"""Offline navigation helpers of the studies: the whole-drive mounting, drive set-up."""
