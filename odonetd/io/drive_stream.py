@@ -25,6 +25,8 @@ convention of the converter:
   the navigation filter's ``nav.gnss.fallback_sd_*`` defaults;
 - missing velocity: the central difference of the positions (the receiver's Doppler velocity is
   not in the file), sAcc from the position std over the baseline; at the ends one-sided.
+  Both come from the fixes that are sent only: at the edge of an outage (fixes left out by
+  ``keep_fix``) the difference is one-sided, never taken with a position the box does not get.
 
 GPS time of drive time t is ``gps0_s + t`` (``gps0_s`` = 0 for a drive already stamped in GPS
 seconds). Receive times (the recorder's ``t_rx``) are a host clock that reads ``rx0_s`` at drive
@@ -90,15 +92,31 @@ class StreamRecord:
     data: bytes
 
 
-def _velocity_from_positions(t: np.ndarray, llh: np.ndarray) -> np.ndarray:
+MAX_DIFFERENCE_GAP_S = 1.0  # neighbouring fixes further apart (a gap, an outage) are not differenced
+VEHICLE_ACCEL_MPS2 = 2.0  # bound on the acceleration that a one-sided difference misses (half of it, times the baseline)
+
+
+def _velocity_from_positions(t: np.ndarray, llh: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(NED velocity, baseline s, one-sided) per fix: the central difference of the neighbouring
+    positions, one-sided where a neighbour is missing or further than :data:`MAX_DIFFERENCE_GAP_S`
+    away; where both are, the difference with the nearer one (its baseline says how poor it is)."""
+    n = len(t)
     ned = np.array([llh_to_ned(p, llh[0]) for p in llh])
-    v = np.empty_like(ned)
-    if len(t) == 1:
-        return np.zeros_like(ned)
-    v[1:-1] = (ned[2:] - ned[:-2]) / (t[2:] - t[:-2])[:, None]
-    v[0] = (ned[1] - ned[0]) / (t[1] - t[0])
-    v[-1] = (ned[-1] - ned[-2]) / (t[-1] - t[-2])
-    return v
+    if n == 1:
+        return np.zeros_like(ned), np.full(1, np.inf), np.ones(1, dtype=bool)
+    idx = np.arange(n)
+    gap = np.diff(t)
+    prev_ok = np.r_[False, gap <= MAX_DIFFERENCE_GAP_S]
+    next_ok = np.r_[gap <= MAX_DIFFERENCE_GAP_S, False]
+    lo = np.where(prev_ok, idx - 1, idx)
+    hi = np.where(next_ok, idx + 1, idx)
+    alone = lo == hi  # no neighbour near: the nearer one, however far
+    nearer_next = np.r_[gap, np.inf] <= np.r_[np.inf, gap]
+    hi = np.where(alone & nearer_next, np.minimum(idx + 1, n - 1), hi)
+    lo = np.where(alone & ~nearer_next, np.maximum(idx - 1, 0), lo)
+    base = t[hi] - t[lo]
+    v = (ned[hi] - ned[lo]) / base[:, None]
+    return v, base, (lo == idx) | (hi == idx)
 
 
 def _sd_from_positions(t: np.ndarray, llh: np.ndarray, half_window: int = 5) -> np.ndarray:
@@ -120,18 +138,25 @@ def _sd_from_positions(t: np.ndarray, llh: np.ndarray, half_window: int = 5) -> 
     return np.sqrt((c[hi] - c[lo]) / (hi - lo)[:, None])
 
 
-def drive_fixes(gnss, gps0_s: float) -> list[GnssFix]:
-    """GnssFix for every row of a drive's GNSS series, missing values filled (module doc)."""
-    t = np.asarray(gnss.t_s, dtype=float)
-    llh = gnss.llh_rad
-    sd = np.asarray(gnss.sd_ned_m, dtype=float)
-    v = np.asarray(gnss.v_n, dtype=float)
+def drive_fixes(gnss, gps0_s: float, keep_fix: np.ndarray | None = None) -> list[GnssFix]:
+    """GnssFix for every row of a drive's GNSS series that ``keep_fix`` (bool per row; all if None)
+    leaves in, missing values filled from those rows alone (module doc)."""
+    keep = np.ones(len(gnss.t_s), dtype=bool) if keep_fix is None else np.asarray(keep_fix, dtype=bool)
+    if keep.shape != np.shape(gnss.t_s):
+        raise ValueError(f"drive_fixes: keep_fix has {keep.size} entries for {len(gnss.t_s)} fixes")
+    t = np.asarray(gnss.t_s, dtype=float)[keep]
+    llh = gnss.llh_rad[keep]
+    sd = np.asarray(gnss.sd_ned_m, dtype=float)[keep]
+    v = np.asarray(gnss.v_n, dtype=float)[keep]
+    fix_codes = np.asarray(gnss.fix)[keep]
+    if len(t) == 0:
+        return []
     need_v = ~np.all(np.isfinite(v), axis=1)
-    v_pos = _velocity_from_positions(t, llh) if need_v.any() else None
+    v_pos, base_s, one_sided = _velocity_from_positions(t, llh) if need_v.any() else (None, None, None)
     sd_pos = _sd_from_positions(t, llh) if not np.all(np.isfinite(sd)) else None
     out = []
     for i in range(len(t)):
-        ft = DRIVE_FIX_CODES.get(int(gnss.fix[i]), FixType.SINGLE)
+        ft = DRIVE_FIX_CODES.get(int(fix_codes[i]), FixType.SINGLE)
         s = sd[i]
         if not np.all(np.isfinite(s)):
             h = FALLBACK_SD_M.get(ft, 3.0)
@@ -140,9 +165,10 @@ def drive_fixes(gnss, gps0_s: float) -> list[GnssFix]:
         sd_v = float("nan")
         if need_v[i]:
             vi = v_pos[i]
-            j0, j1 = max(i - 1, 0), min(i + 1, len(t) - 1)
-            base = max(t[j1] - t[j0], 1e-3)
+            base = max(float(base_s[i]), 1e-3)
             sd_v = float(math.sqrt(2.0) * max(s[0], s[1]) / base)
+            if one_sided[i]:  # the velocity of half a baseline earlier or later
+                sd_v += 0.5 * VEHICLE_ACCEL_MPS2 * base
         out.append(GnssFix(
             t_s=gps0_s + float(t[i]), lat_rad=float(llh[i, 0]), lon_rad=float(llh[i, 1]), h_m=float(llh[i, 2]),
             sd_ned_m=np.asarray(s, dtype=float), v_n=np.asarray(vi, dtype=float), sd_v_mps=sd_v,
@@ -203,10 +229,7 @@ def drive_stream(
         order += 1
         events.append((rx(t) + tm.pps_latency_s + 1e-4, order, "imu", "devinfo"))
         order += 1
-    fixes = drive_fixes(drive.gnss, tm.gps0_s)
-    for i, fix in enumerate(fixes):
-        if keep_fix is not None and not keep_fix[i]:
-            continue
+    for fix in drive_fixes(drive.gnss, tm.gps0_s, keep_fix):
         t = fix.t_s - tm.gps0_s
         if t < t_first - 1.0 or t > float(t_imu[-1]) + 1.0:
             continue

@@ -50,7 +50,7 @@ def _installation(kind: str, drive: Drive, keep_fix: Array | None, overrides: di
     if kind == "calibrated":
         return calibrated_installation(drive, keep_fix, overrides)
     if kind == "offline":
-        return installation_for(drive)
+        return installation_for(drive, keep_fix)
     raise ValueError(f"installation {kind!r} is not one of {', '.join(INSTALLATIONS)}")
 
 

@@ -43,6 +43,7 @@ navigator's (GNSS velocity against NHC) end at 95.9-98.8 deg.
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
 import re
 import time
@@ -166,19 +167,26 @@ def lever_arms_from_meta(meta: dict) -> tuple[Array | None, Array | None, str]:
     return None, None, "none stated (zero)"
 
 
-_INSTALL_CACHE: dict[tuple[str, float], Installation] = {}
+_INSTALL_CACHE: dict[tuple[str, float, str], Installation] = {}
 
 
-def installation_for(drive: Drive) -> Installation:
-    """Mounting from the offline estimator, lever arms from meta.yaml (module docstring). Cached per drive."""
-    key = (str(drive.path.resolve()), float(drive.imu.t_s[0]))
+def _fixes_key(keep_fix: Array | None) -> str:
+    """A cache key for the fixes a run receives."""
+    return "all" if keep_fix is None else hashlib.sha256(np.ascontiguousarray(keep_fix, dtype=bool).tobytes()).hexdigest()
+
+
+def installation_for(drive: Drive, keep_fix: Array | None = None) -> Installation:
+    """Mounting from the offline estimator on the fixes ``keep_fix`` leaves in (all if None: what
+    the scored run receives, never the withheld ones), lever arms from meta.yaml (module
+    docstring). Cached per drive and fix mask."""
+    key = (str(drive.path.resolve()), float(drive.imu.t_s[0]), _fixes_key(keep_fix))
     hit = _INSTALL_CACHE.get(key)
     if hit is not None:
         return hit
     from odonetlab.speed.dataset import drive_mounting
 
     try:
-        est = drive_mounting(drive)
+        est = drive_mounting(drive, keep_fix)
     except ValueError as exc:
         raise EvaluationError(f"{drive.path}: the offline mounting estimate failed: {exc}") from None
     ant, wheel, src = lever_arms_from_meta(drive.meta)
@@ -195,7 +203,8 @@ def installation_for(drive: Drive) -> Installation:
         mounting_status="coarse",
         lever_gnss_v=np.zeros(3) if ant is None else ant,
         lever_wheel_v=np.zeros(3) if wheel is None else wheel,
-        source={"mounting_source": "odonetlab.speed.dataset.drive_mounting", "lever_source": src},
+        source={"mounting_source": "odonetlab.speed.dataset.drive_mounting" + ("" if keep_fix is None else " (the run's fixes)"),
+                "lever_source": src},
         arw_deg_per_sqrt_h=max(dflt.arw_deg_per_sqrt_h, arw),
         vrw_mps_per_sqrt_h=max(dflt.vrw_mps_per_sqrt_h, vrw),
     )
@@ -224,18 +233,16 @@ def calibrated_installation(
     mode with the fixes ``keep_fix`` leaves in (all if None) and the nav settings of ``overrides``.
     Cached per drive, fixes and overrides (default base only). ``base`` itself where the replay ends
     without a solution (no fix, no alignment)."""
-    import hashlib
     import json
 
     from odonetd.nav.rotation import euler_to_dcm
 
-    fixes = "all" if keep_fix is None else hashlib.sha256(np.ascontiguousarray(keep_fix, dtype=bool).tobytes()).hexdigest()
-    key = (str(drive.path.resolve()), float(drive.imu.t_s[0]), fixes, json.dumps(overrides or {}, sort_keys=True, default=str))
+    key = (str(drive.path.resolve()), float(drive.imu.t_s[0]), _fixes_key(keep_fix), json.dumps(overrides or {}, sort_keys=True, default=str))
     hit = _CALIBRATED_CACHE.get(key) if base is None else None
     if hit is not None:
         return hit
     cache = base is None
-    base = installation_for(drive) if base is None else base
+    base = installation_for(drive, keep_fix) if base is None else base
     trace = run_drive(drive, "nhc", keep_fix=keep_fix, overrides=overrides, installation=base)
     inst = base
     end = trace.persisted_end
@@ -395,7 +402,7 @@ def run_drive(
 
     if mode not in MODES:
         raise ValueError(f"run_drive: mode {mode!r} is not one of {', '.join(MODES)}")
-    inst = installation_for(drive) if installation is None else installation
+    inst = installation_for(drive, keep_fix) if installation is None else installation
     use_model = mode == "pseudo_odo"
     if use_model and model_path is None:
         raise InputRefused("the pseudo_odo mode needs a model (--model)")

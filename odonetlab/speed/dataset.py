@@ -163,14 +163,24 @@ def label_speed(drive: Drive, t_s: np.ndarray, max_gap_s: float = 0.6) -> np.nda
 BiasSource = str  # "stationary" | "navigator" | "auto"
 
 
-def drive_mounting(drive: Drive):
+def drive_mounting(drive: Drive, keep_fix: np.ndarray | None = None):
     """:func:`odonetlab.nav.mounting.estimate_mounting` on the drive (GNSS velocity from the receiver
-    where published, else from the positions with :func:`odonetlab.nav.mounting.gnss_velocity`)."""
+    where published, else from the positions with :func:`odonetlab.nav.mounting.gnss_velocity`).
+
+    ``keep_fix`` (a mask over the drive's fixes): only those fixes are used, positions and
+    velocities alike, so that a scored run with withheld fixes (an outage) gets no mounting, and no
+    velocity at an outage's edges, made from what it does not receive.
+    """
     from odonetlab.nav import mounting
 
-    v_n, _ = mounting.gnss_velocity(drive.gnss.t_s, drive.gnss.llh_rad, drive.gnss.v_n)
+    g = drive.gnss
+    keep = np.ones(len(g.t_s), dtype=bool) if keep_fix is None else np.asarray(keep_fix, dtype=bool)
+    if keep.shape != g.t_s.shape:
+        raise ValueError(f"{drive.path}: keep_fix has {keep.size} entries for {g.t_s.size} fixes")
+    v_pub = None if g.v_n is None else g.v_n[keep]
+    v_n, _ = mounting.gnss_velocity(g.t_s[keep], g.llh_rad[keep], v_pub)
     return mounting.estimate_mounting(
-        drive.imu.t_s, drive.imu.omega_ib_b, drive.imu.f_ib_b, drive.gnss.t_s, v_n, llh_gnss=drive.gnss.llh_rad
+        drive.imu.t_s, drive.imu.omega_ib_b, drive.imu.f_ib_b, g.t_s[keep], v_n, llh_gnss=g.llh_rad[keep]
     )
 
 

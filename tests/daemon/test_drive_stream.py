@@ -97,3 +97,32 @@ def test_command_line_tool_writes_a_readable_recording(drives_dir, tmp_path):
     recs = list(read_recording(out, stats))
     assert stats.torn_tail == 0 and stats.corrupt == 0 and recs[0].source == "note"
     assert "IMU frames" in r.stdout
+
+
+def test_no_velocity_is_made_from_a_withheld_position(drives_dir):
+    """WID drives publish no velocity: the stream makes it from the positions, from the fixes it
+    sends only. At an outage's edges the difference is one-sided (its sAcc says so), never with a
+    position the box does not get: corrupting the withheld positions changes no fix that is sent."""
+    import dataclasses
+
+    from odonetd.io.drive_stream import drive_fixes
+
+    drive = load_drive(drives_dir / "wid_trial02")
+    g = drive.gnss
+    assert not np.isfinite(g.v_n).any()
+    t0 = g.t_s[0]
+    outage = (g.t_s >= t0 + 40.0) & (g.t_s < t0 + 70.0)
+    keep = ~outage
+    moved = dataclasses.replace(g, lat_deg=np.where(outage, g.lat_deg + 30.0 / 111_000.0, g.lat_deg))
+    sent = drive_fixes(g, 0.0, keep)
+    sent_moved = drive_fixes(moved, 0.0, keep)
+    assert len(sent) == keep.sum()
+    assert all(np.array_equal(a.v_n, b.v_n) and np.array_equal(a.sd_ned_m, b.sd_ned_m) for a, b in zip(sent, sent_moved))
+    # the last fix before the outage and the first after: one-sided, their sAcc larger than a central one's
+    i_before = int(np.flatnonzero(keep[: np.argmax(outage)])[-1])
+    before, after = sent[i_before], sent[i_before + 1]
+    assert after.t_s - before.t_s > 29.0
+    central = [f.sd_v_mps for f in sent[i_before - 20 : i_before - 5]]
+    assert before.sd_v_mps > max(central) and after.sd_v_mps > max(central)
+    all_fixes = drive_fixes(g, 0.0)
+    assert not np.array_equal(all_fixes[i_before].v_n, before.v_n)  # with every fix it was a central difference

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from odonetd.data.drive import load_drive
-from odonetlab.evaluation.runner import calibrated_installation, installation_for
+from odonetlab.evaluation.runner import EvaluationError, calibrated_installation, installation_for
+from odonetlab.speed.dataset import drive_mounting
 from odonetd.nav.rotation import dcm_to_euler, euler_to_dcm
 from odonetd.sim import GnssConfig, ImuErrors, LeverArms, Scenario, accelerate, brake, cruise, simulate, stop, to_drive_folder, turn
 
@@ -56,10 +57,30 @@ def test_a_calibration_drive_corrects_a_wrong_heading_mounting(drive):
     assert np.array_equal(cal.lever_gnss_v, wrong.lever_gnss_v) and cal.arw_deg_per_sqrt_h == wrong.arw_deg_per_sqrt_h
 
 
+def test_the_offline_mounting_uses_only_the_fixes_the_run_gets(drive):
+    """Fixes withheld from a scored run (an outage) are not used for its offline mounting: corrupting
+    them (positions 30 m off, velocities 5 m/s off) changes nothing."""
+    g = drive.gnss
+    t0 = g.t_s[0]
+    outage = (g.t_s > t0 + 25.0) & (g.t_s < t0 + 45.0)
+    keep = ~outage
+    bad_gnss = dataclasses.replace(
+        g,
+        lat_deg=np.where(outage, g.lat_deg + 30.0 / 111_000.0, g.lat_deg),
+        v_n=np.where(outage[:, None], g.v_n + 5.0, g.v_n),
+    )
+    corrupted = dataclasses.replace(drive, gnss=bad_gnss)
+    assert np.array_equal(drive_mounting(corrupted, keep).C_bv, drive_mounting(drive, keep).C_bv)
+    assert not np.array_equal(drive_mounting(corrupted).C_bv, drive_mounting(drive).C_bv)  # they would matter
+    with_keep = installation_for(drive, keep)  # the evaluation's installation passes the run's fixes on
+    assert np.array_equal(with_keep.C_bv, drive_mounting(drive, keep).C_bv)
+    assert with_keep.source["mounting_source"].endswith("(the run's fixes)")
+
+
 def test_the_calibration_uses_only_the_fixes_it_is_given(drive):
-    offline = installation_for(drive)
-    none = calibrated_installation(drive, keep_fix=np.zeros(drive.gnss.t_s.size, dtype=bool))
-    assert none is offline  # no fix: no solution, nothing learned, the base as it was
+    # no fix at all: there is no mounting to estimate, said with the drive named
+    with pytest.raises(EvaluationError, match="sim_calibration: the offline mounting estimate failed"):
+        calibrated_installation(drive, keep_fix=np.zeros(drive.gnss.t_s.size, dtype=bool))
     # the fixes of the first 20 s only: what it learned before them, not the mounting of the whole drive
     early = calibrated_installation(drive, keep_fix=drive.gnss.t_s < drive.gnss.t_s[0] + 20.0)
     full = calibrated_installation(drive)
