@@ -108,6 +108,34 @@ def load_drives(paths: list[str]) -> list[Drive]:
     return drives
 
 
+def select_split(drives: list[Drive], role: str | None, command: str) -> tuple[list[Drive], dict[str, tuple[float, float]], list[str]]:
+    """(the drives of ``role`` in odonetlab/splits.yaml, drive -> scored span for a part of a drive,
+    notes on what was left out). ``role`` None: every drive, whole."""
+    if role is None:
+        return drives, {}, []
+    from odonetlab.splits import load_splits
+
+    splits = load_splits()
+    entries = {e.drive: e for e in splits.role(role)}
+    chosen, spans, notes = [], {}, []
+    for d in drives:
+        e = entries.get(d.name)
+        if e is None:
+            continue
+        if not e.whole:
+            if command == "outages":
+                notes.append(f"{d.name}: only a part of it is in the {role} split, and outages need the whole drive: left out")
+                continue
+            spans[d.name] = e.time_range(float(d.imu.t_s[-1]))
+        chosen.append(d)
+    missing = sorted(set(entries) - {d.name for d in drives})
+    if missing:
+        notes.append(f"{role} drives not among the folders given: {', '.join(missing)}")
+    if not chosen:
+        raise DriveError(f"no drive of the {role} split among the folders given ({splits.path})")
+    return chosen, spans, notes
+
+
 def _overrides(args: argparse.Namespace) -> dict | None:
     """The --config file as a mapping, checked by the daemon's own config loader (ConfigError)."""
     if not args.config:
@@ -168,8 +196,12 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
     t0 = time.perf_counter()
     model_for, models = _per_drive(args, drives)  # refuse a bad model before minutes of work
     res = speed_experiment(drives, model_path=_model_path(args), progress=_progress, overrides=_overrides(args),
-                           model_for=model_for, installation=args.installation)  # fmt: skip
+                           model_for=model_for, installation=args.installation, score_within=args.score_within)  # fmt: skip
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
+    if args.split:
+        from odonetlab.splits import load_splits
+
+        res.doc["split"] = {"role": args.split, "splits_sha256": load_splits().sha256}
     if models is not None:
         res.doc["models"] = models
     if args.plots:
@@ -201,6 +233,10 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
         overrides=_overrides(args), model_for=model_for, installation=args.installation, box_state=args.box_state,
     )
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
+    if args.split:
+        from odonetlab.splits import load_splits
+
+        res.doc["split"] = {"role": args.split, "splits_sha256": load_splits().sha256}
     if models is not None:
         res.doc["models"] = models
     diag = None
@@ -252,6 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "measured the lever arms and drove the car once: the navigator's mounting at the end of a first "
                        "nhc replay of the same drive with the run's fixes, and the IMU noise measured on that drive; "
                        "'offline' the same with the offline estimator's mounting from the whole drive")
+        p.add_argument("--split", choices=("train", "validation", "test"), default=None,
+                       help="score only the drives of this role in odonetlab/splits.yaml (a part of a drive: scored "
+                       "within it, the drive replayed from its start); choose on validation, report on test")
         p.add_argument("--verbose", action="store_true", help="also show the core's log lines (state changes)")
         p.add_argument("--config", metavar="YAML", help="daemon config (partial) applied over the defaults and each "
                        "drive's installation (mounting, lever arms), e.g. to evaluate other nav settings")  # fmt: skip
@@ -289,10 +328,12 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             ap.exit(2, f"evaluate.py outages: {_one_line(exc)}\n")
     try:
-        drives = load_drives(args.drives)
+        drives, args.score_within, notes = select_split(load_drives(args.drives), args.split, args.command)
     except DriveError as exc:
         print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
         return 2
+    for note in notes:
+        _progress(f"split: {note}")
     from odonetlab.evaluation.runner import EvaluationError
     from odonetd.params import ConfigError
 

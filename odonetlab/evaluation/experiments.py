@@ -22,7 +22,7 @@ with the outages' fixes left out).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -83,6 +83,18 @@ class SpeedSeries:
     truth_bus: Array
     bus_gnss_aided: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
     t_start_s: float = 0.0  # the drive's first IMU sample
+
+    def scored_within(self, t0_s: float, t1_s: float) -> SpeedSeries:
+        """The same run scored only within [t0_s, t1_s) (a split's part of a drive): the
+        reference is left out elsewhere, so every error outside is nan."""
+        net = (self.t_net_s >= t0_s) & (self.t_net_s < t1_s)
+        bus = (self.t_bus_s >= t0_s) & (self.t_bus_s < t1_s)
+        return replace(
+            self,
+            truth_raw=np.where(net, self.truth_raw, np.nan),
+            truth_filtered=np.where(net, self.truth_filtered, np.nan),
+            truth_bus=np.where(bus, self.truth_bus, np.nan),
+        )
 
 
 def speed_series(drive: Drive, trace: RunTrace) -> SpeedSeries:
@@ -154,11 +166,14 @@ def speed_experiment(
     overrides: dict | None = None,
     model_for: Mapping[str, Path] | None = None,
     installation: str = "new",
+    score_within: Mapping[str, tuple[float, float]] | None = None,
 ) -> SpeedResult:
     """The speed evaluation (all GNSS used, the daemon as shipped: ``pseudo_odo``).
 
     ``model_for``: drive name -> model to use on that drive instead of ``model_path`` (e.g. a
     leave-one-drive-out model); the model each drive used is in its entry as ``model``.
+    ``score_within``: drive name -> (t0, t1) in the drive's time: the whole drive is replayed
+    (the box drives it from its start) and scored within that span only (a split's part).
     """
     out: list[dict[str, Any]] = []
     series: list[SpeedSeries] = []
@@ -170,12 +185,16 @@ def speed_experiment(
         inst = _installation(installation, drive, None, overrides)
         trace = run(drive, "pseudo_odo", keep_fix=None, model_path=mp, overrides=overrides, installation=inst)
         s = speed_series(drive, trace)
+        span = (score_within or {}).get(drive.name)
+        if span is not None:
+            s = s.scored_within(*span)
         series.append(s)
         out.append({"name": drive.name, **speed_block(s), "filter_delay_s": trace.filter_delay_s,
                     "milestones_s": {k: v - float(drive.imu.t_s[0]) for k, v in trace.milestones.items() if k != "imu_noise"},
                     "fixes_used": _fixes_used(trace.counters),
                     "core_s": trace.wall_s, "installation": trace.installation,
-                    "model": None if mp is None else str(mp)})  # fmt: skip
+                    "model": None if mp is None else str(mp),
+                    **({} if span is None else {"scored_within_s": [span[0] - float(drive.imu.t_s[0]), span[1] - float(drive.imu.t_s[0])]})})  # fmt: skip
         progress(f"[{i}/{len(drives)}] {drive.name}: done in {time.perf_counter() - t0:.1f} s")
     doc = {"drives": out, "overall": speed_block(series), "installation": installation,
            "runtime_s": time.perf_counter() - t_all}  # fmt: skip
