@@ -3,6 +3,8 @@
 The folder holds ``imu.csv`` (t,gx,gy,gz,ax,ay,az: s, rad/s, m/s^2, sensor axes),
 ``gnss.csv`` (t,lat,lon,h,sd_n,sd_e,sd_u,vn,ve,vd,fix: deg, m, m, m/s; fix 1 RTK fixed,
 2 float, 5 single; unpublished columns are ``nan``), ``speed_ref.csv`` (t,speed) and ``meta.yaml``.
+A car recorded without a receiver (IMU and a CAN speed only) has no ``gnss.csv``: the drive then
+has no fixes (an empty series, said in its :class:`LoadReport`), and spans its IMU.
 :func:`load_drive` reads and validates it; anything wrong is a :class:`DriveError` naming the
 file, the column or row, and the value.
 
@@ -53,6 +55,7 @@ class LoadReport:
     imu_gaps: tuple[tuple[float, float], ...]  # (time of the last sample before, length s), longer than GAP_PERIODS periods
     imu_period_s: float
     meta_note: str = ""  # how meta.yaml was read where it is not valid YAML
+    has_gnss: bool = True  # False: no gnss.csv (a car recorded without a receiver)
 
     @property
     def bridged(self) -> int:
@@ -72,6 +75,7 @@ class LoadReport:
         return {"dropped_rows": dict(self.dropped_rows), "imu_gaps": len(self.imu_gaps), "bridged": self.bridged,
                 "cut": self.cuts, "longest_gap_s": round(self.longest_gap_s, 3),
                 **({"meta": self.meta_note} if self.meta_note else {}),
+                **({} if self.has_gnss else {"gnss": "no gnss.csv: no fixes"}),
                 "rule": f"rows not later than the last kept dropped; IMU gaps <= {BRIDGE_MAX_S} s bridged, "
                         "longer ones cut the 50 Hz series"}
 
@@ -125,7 +129,9 @@ class Drive:
 
     @property
     def t_span_s(self) -> tuple[float, float]:
-        """The time span covered by both the IMU and the GNSS."""
+        """The time span covered by both the IMU and the GNSS (the IMU's where there is no GNSS)."""
+        if self.gnss.t_s.size == 0:
+            return float(self.imu.t_s[0]), float(self.imu.t_s[-1])
         return max(self.imu.t_s[0], self.gnss.t_s[0]), min(self.imu.t_s[-1], self.gnss.t_s[-1])
 
 
@@ -202,12 +208,16 @@ def load_drive(path: str | Path) -> Drive:
     if not path.is_dir():
         raise DriveError(f"{path}: not a drive folder (no such directory)")
     imu, imu_dropped = _read_csv(path / "imu.csv", IMU_COLUMNS)
-    gnss, gnss_dropped = _read_csv(path / "gnss.csv", GNSS_COLUMNS)
+    has_gnss = (path / "gnss.csv").exists()
+    if has_gnss:
+        gnss, gnss_dropped = _read_csv(path / "gnss.csv", GNSS_COLUMNS)
+    else:  # IMU and a reference speed only: a car recorded without a receiver
+        gnss, gnss_dropped = np.zeros((0, len(GNSS_COLUMNS))), 0
     spd, spd_dropped = _read_csv(path / "speed_ref.csv", SPEED_COLUMNS)
     gaps, period = imu_gaps(imu[:, 0])
     meta, meta_note = _read_meta(path / "meta.yaml")
     report = LoadReport(dropped_rows={"imu.csv": imu_dropped, "gnss.csv": gnss_dropped, "speed_ref.csv": spd_dropped},
-                        imu_gaps=gaps, imu_period_s=period, meta_note=meta_note)
+                        imu_gaps=gaps, imu_period_s=period, meta_note=meta_note, has_gnss=has_gnss)
     for name, col in (("gx", 1), ("gy", 2), ("gz", 3), ("ax", 4), ("ay", 5), ("az", 6)):
         bad = np.flatnonzero(~np.isfinite(imu[:, col]))
         if bad.size:

@@ -369,15 +369,21 @@ def _records(drive: Drive, timing, keep_fix: Array | None) -> list:
     return hit
 
 
-def _gps0(records: list) -> float:
-    """``gps0_s`` of the converter's first note record (``t_drive = t_gps - gps0_s``)."""
+def _time_offsets(records: list) -> tuple[float, float]:
+    """(offset of GPS time, offset of the receive clock) from the drive's time, from the converter's
+    first note record: ``t_drive = t_gps - gps0_s``; before any receiver time (a drive without GNSS)
+    the core's time is the receive clock of the IMU frames (odonetd.timesync, ``unsynced``):
+    ``t_drive = t - (rx0_s - t_origin_s + imu_latency_s)``, within the frames' latency jitter."""
     import json
+
+    from odonetd.io.drive_stream import StreamTiming
 
     for rec in records[:1]:
         if rec.source == "note":
             try:
                 note = json.loads(rec.data)
-                return float(note["gps0_s"])
+                rx_off = float(note["rx0_s"]) - float(note["t_origin_s"]) + StreamTiming().imu_latency_s
+                return float(note["gps0_s"]), rx_off
             except (ValueError, KeyError, TypeError):
                 break
     raise EvaluationError("the drive's recording does not start with the converter's note (gps0_s): cannot map its times back")
@@ -399,6 +405,7 @@ def run_drive(
     from firmware_protocol import can_frames as cf
     from odonetd.core import CoreSample, ProcessingCore
     from odonetd.io.drive_stream import StreamTiming
+    from odonetd.timesync import UNSYNCED
 
     if mode not in MODES:
         raise ValueError(f"run_drive: mode {mode!r} is not one of {', '.join(MODES)}")
@@ -412,10 +419,12 @@ def run_drive(
     cfg = drive_config(inst, model_path if use_model else None, overrides)
     model = load_model_for(model_path, overrides) if use_model else None
     records = _records(drive, StreamTiming(), keep_fix)
-    gps0 = _gps0(records)
-    # frames and samples stamped before the core's time base is GPS time (the first instants, on the
-    # receive clock) lie far outside the drive: only instants within the drive's span are kept
-    span_lo, span_hi = drive.imu.t_s[0] - 1.0 + gps0, drive.imu.t_s[-1] + 1.0 + gps0
+    gps0, rx_off = _time_offsets(records)
+    # the core's instants in the drive's time: GPS time once the receiver's time is known, before it
+    # the receive clock (a drive without GNSS throughout); instants outside the drive's span (the
+    # first ones, before the time base settles) are left out
+    span_lo, span_hi = drive.imu.t_s[0] - 1.0, drive.imu.t_s[-1] + 1.0
+    off_now = [gps0]  # the offset of the sample being processed (its frames share its time base)
 
     # inputs the core takes besides the bytes, on navigation (GPS) time
     if mode in ("nhc", "ref_odo"):
@@ -440,10 +449,11 @@ def run_drive(
 
     def on_sample(s: CoreSample) -> None:
         nonlocal wheel_next
-        if not span_lo <= s.t_s <= span_hi:
+        off_now[0] = off = rx_off if s.time_state == UNSYNCED else gps0
+        if not span_lo <= s.t_s - off <= span_hi:
             return
         sol = s.solution
-        ts.append(s.t_s)
+        ts.append(s.t_s - off)
         if sol is not None and sol.initialised:
             llh.append(sol.llh)
             C_bn.append(sol.C_bn)
@@ -455,7 +465,7 @@ def run_drive(
         C_bv.append(s.C_bv)
         p = s.pseudo
         if p is not None:
-            net.append((p.t_s, p.speed_raw_mps, p.speed_filtered_mps, p.zero_velocity))
+            net.append((p.t_s - off, p.speed_raw_mps, p.speed_filtered_mps, p.zero_velocity))
             delay[0] = p.filter_delay_s
         if mode == "pseudo_odo" or core is None or not core.nav_running:
             return
@@ -479,9 +489,9 @@ def run_drive(
         out = core.feed(rec.source, rec.data, rec.t_rx)
         out += core.tick(rec.t_rx)
         for fr in out:
-            if getattr(fr, "name", "") == "speed" and span_lo <= fr.t_s <= span_hi:
+            if getattr(fr, "name", "") == "speed" and span_lo <= fr.t_s - off_now[0] <= span_hi:
                 sf = cf.decode_speed(fr.data)
-                t_bus.append(fr.t_s)
+                t_bus.append(fr.t_s - off_now[0])
                 v_bus.append(sf.speed_mps if sf.valid and sf.speed_mps is not None else math.nan)
                 aided_bus.append(sf.gnss_aided)
     wall = time.perf_counter() - t0
@@ -492,15 +502,15 @@ def run_drive(
     return RunTrace(
         drive=drive.name,
         mode=mode,
-        t_s=np.array(ts) - gps0,
+        t_s=np.array(ts),
         llh=np.array(llh).reshape(n, 3),
         C_bn=np.array(C_bn).reshape(n, 3, 3),
         C_bv=np.array(C_bv).reshape(n, 3, 3),
         lever_gnss_v=np.asarray(cfg.nav.lever_arms.gnss_antenna_v_m, dtype=float),
-        t_bus_s=np.array(t_bus) - gps0,
+        t_bus_s=np.array(t_bus),
         bus_speed_mps=np.array(v_bus, dtype=float),
         bus_gnss_aided=np.array(aided_bus, dtype=bool),
-        t_net_s=netarr[:, 0] - gps0,
+        t_net_s=netarr[:, 0],
         speed_raw_mps=netarr[:, 1],
         speed_filtered_mps=netarr[:, 2],
         zero_velocity=netarr[:, 3].astype(bool),

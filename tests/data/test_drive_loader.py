@@ -73,3 +73,21 @@ def test_every_shared_drive_loads(drives_dir):
             assert d.report.longest_gap_s <= float(m[2]) + 0.005, d.name
             if float(m[2]) > 1.0:
                 assert d.report.cuts >= 1 and d.report.longest_gap_s > 1.0, d.name
+
+
+def test_a_drive_without_gnss_loads_with_no_fixes(tmp_path):
+    """A car recorded without a receiver: no gnss.csv. The drive has no fixes, spans its IMU, and its
+    load report says so; a missing imu.csv is still refused with the file named."""
+    d = tmp_path / "imu_only"
+    d.mkdir()
+    t = np.arange(0.0, 10.0, 0.01)
+    rows = "\n".join(f"{x:.2f},0,0,0,0,0,-9.8" for x in t)
+    (d / "imu.csv").write_text("t,gx,gy,gz,ax,ay,az\n" + rows + "\n")
+    (d / "speed_ref.csv").write_text("t,speed\n" + "\n".join(f"{x:.2f},0" for x in t[::2]) + "\n")
+    drive = load_drive(d)
+    assert drive.gnss.t_s.size == 0 and drive.gnss.llh_rad.shape == (0, 3)
+    assert drive.t_span_s == (0.0, 9.99)
+    assert drive.report.as_dict()["gnss"] == "no gnss.csv: no fixes"
+    (d / "imu.csv").unlink()
+    with pytest.raises(DriveError, match="imu.csv: missing file"):
+        load_drive(d)

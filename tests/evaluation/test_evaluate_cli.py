@@ -248,6 +248,33 @@ def _assert_one_line_error(p: subprocess.CompletedProcess, *needles: str) -> Non
     assert p.stdout == ""
 
 
+def test_a_drive_without_gnss_scores_the_network_speed(sim_drive, const_model, tmp_path):
+    """A car recorded without a receiver (imu.csv and a reference speed only): the network's speed
+    is scored, and with the mounting configured the bus carries it (degraded, never GNSS-aided);
+    without a mounting the box sends no valid speed at all, which the table shows."""
+    d = _copy(sim_drive, tmp_path / "no_gnss")
+    (d / "gnss.csv").unlink()
+    cfg = tmp_path / "mount.yaml"
+    cfg.write_text("nav:\n  mounting:\n    euler_deg: [0.0, 2.0, -3.0]\n    status: coarse\n")
+    p = evaluate("speed", str(d), "--model", str(const_model), "--config", str(cfg), "--json")
+    assert p.returncode == 0, p.stderr
+    row = json.loads(p.stdout)["drives"][0]
+    truth = pd_read_speed(d)
+    assert row["samples"] > 0.8 * truth.size / 2  # 50 Hz outputs over most of the drive (100 Hz reference)
+    # the constant network's error is known exactly: its RMSE against the truth
+    want = float(np.sqrt(np.mean((CONST_SPEED - truth) ** 2)))
+    assert row["raw"]["rmse"] == pytest.approx(want, rel=0.05)
+    assert row["bus"]["rmse"] == pytest.approx(row["filtered"]["rmse"], rel=0.05) and row["gnss_aided_share"] == 0.0
+    assert row["fixes_used"] is None or row["fixes_used"] == 0.0
+    p = evaluate("speed", str(d), "--model", str(const_model), "--json")  # a new box: no mounting, no GNSS
+    row = json.loads(p.stdout)["drives"][0]
+    assert p.returncode == 0 and row["samples"] > 0 and row["bus_samples"] == 0
+
+
+def pd_read_speed(d: Path) -> np.ndarray:
+    return np.loadtxt(d / "speed_ref.csv", delimiter=",", skiprows=1)[:, 1]
+
+
 def test_missing_file_is_a_clear_error(sim_drive, tmp_path):
     d = _copy(sim_drive, tmp_path / "no_ref")
     (d / "speed_ref.csv").unlink()
