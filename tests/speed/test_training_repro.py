@@ -42,7 +42,11 @@ def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_
     for d in card["training"]["drives"]:
         assert cds[d["name"]].file_sha256 == d["files_sha256"], f"{d['name']}: the drive files changed since training"
         got = cds[d["name"]].compensation.describe()
-        assert got == d["compensation"], f"{d['name']}: the mounting/bias estimate changed since training: {got} != {d['compensation']}"
+        want = dict(d["compensation"])
+        # the estimator's module moved (odonetd.nav.mounting -> odonetlab.nav.mounting); its figures must not
+        assert got.pop("mounting_source").endswith("nav.mounting.estimate_mounting")
+        assert want.pop("mounting_source").endswith("nav.mounting.estimate_mounting")
+        assert got == want, f"{d['name']}: the mounting/bias estimate changed since training: {got} != {want}"
     cfg = pipeline.DEFAULT_TRAIN
     assert cfg.to_dict() == card["training"]["config"], "the training recipe changed since the committed model"
     res = train(pipeline.segments(cds, names, length=cfg.arch.window), None, cfg, log=lambda *a: None)
