@@ -153,6 +153,22 @@ class OdometerConfig:
     outage_error_sd_mps: float = param(
         0.3, lo=1e-3, hi=10.0, unit="m/s", doc="steady-state std of that outage error (see outage_error_tau_s)"
     )
+    outage_error_from_recent: bool = param(
+        True,
+        doc="the outage error's std is at least the RMS of the network's error against the GNSS-aided speed "
+        "measured before the outage (odonetd/nav/odo_calibration.py, over calibration_check_window_s; counted "
+        "pseudo_odo_outage_sd_raised): a network that has been off by metres per second on this drive is "
+        "weighted as such, not as outage_error_sd_mps says (an adaptive measurement noise, Mohamed and "
+        "Schwarz 1999)",
+    )
+    outage_refuse_above_mps: float = param(
+        1.0, lo=0.0, hi=10.0, unit="m/s",
+        doc="without a usable fix, the pseudo-odometer is not used at all (counted "
+        "pseudo_odo_refused_in_outage; NHC and the wheel line stay) while the RMS of the network's error "
+        "against the GNSS-aided speed measured before the outage is above this: a network whose error on "
+        "this car is a bias of metres per second would pull the position further than NHC alone lets it drift "
+        "(0: never refused)",
+    )
     calibration_check_lag_s: float = param(
         30.0, lo=1.0, hi=3600.0, unit="s",
         doc="'auto': the calibration is judged by how well the scale/offset of this long ago predict the error now",

@@ -32,6 +32,8 @@ INPUT_COUNTERS = (
     "integrity_inflations",  # its recovery step: velocity/attitude/gyro bias covariance inflated
     "speed_mounting_unknown",  # odometer speeds left out while the mounting is searched (odonetd.nav.mount_search)
     "imu_noise_raised",  # the process noise raised to the IMU noise measured at a standstill (odonetd.nav.imu_noise)
+    "pseudo_odo_refused_in_outage",  # the network's recent error too large to use it in this outage
+    "pseudo_odo_outage_sd_raised",  # an outage's network error std raised to its measured RMS (odometer.outage_error_from_recent)
     "mounting_found",  # the search concluded (the rotation set, status coarse)
     "mounting_prior_disagrees",  # ... more than nav.mounting.prior_tolerance_deg from the installer's axes
 )

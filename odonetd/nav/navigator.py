@@ -130,6 +130,8 @@ class _OutageError:
     calib_offset_mps: float  # the learned offset and its variance, restored when fixes return
     calib_var: float
     applied: bool  # the learned scale/offset are applied in this outage (then e decays to that offset)
+    sd_mps: float  # steady-state std of e in this outage
+    refused: bool = False  # the network is not used in this outage (odometer.outage_refuse_above_mps)
 
     @property
     def mean_mps(self) -> float:
@@ -1065,17 +1067,27 @@ class Navigator:
         oe = self._outage_err
         if oe is None:
             applied = self._calibration_applied()
-            oe = self._outage_err = _OutageError(t, self._odo_offset, float(self._ekf.P[i, i]), applied)
+            sd = oc.outage_error_sd_mps
+            recent = self._calib_check.rms_error_mps(applied)
+            refused = oc.outage_refuse_above_mps > 0.0 and recent is not None and recent > oc.outage_refuse_above_mps
+            if oc.outage_error_from_recent and recent is not None and recent > sd:
+                sd = recent
+                self._health.count("pseudo_odo_outage_sd_raised")
+            oe = self._outage_err = _OutageError(t, self._odo_offset, float(self._ekf.P[i, i]), applied, sd, refused)
+            if refused:
+                self._health.count("pseudo_odo_refused_in_outage")
             P = self._ekf.P
             P[i, :] = 0.0
             P[:, i] = 0.0
-            P[i, i] = oc.outage_error_sd_mps**2
+            P[i, i] = sd**2
             self._odo_offset = oe.mean_mps
         elif t > oe.t_s:
             phi = math.exp(-(t - oe.t_s) / oc.outage_error_tau_s)
             self._odo_offset = oe.mean_mps + phi * (self._odo_offset - oe.mean_mps)
-            self._ekf.markov_step(i, phi, oc.outage_error_sd_mps)
+            self._ekf.markov_step(i, phi, oe.sd_mps)
             oe.t_s = t
+        if oe.refused:
+            return
         y, H, r = updates.pseudo_odometer(v_v, Hv, self._odo_scale if oe.applied else 0.0, self._odo_offset, speed, sigma)
         if not oe.applied:
             H[0, ekf.ODO_SCALE] = 0.0  # the scale is not part of this measurement

@@ -39,6 +39,8 @@ class CalibrationCheck:
     ms_raw: float = 0.0  # EW mean square of (speed - v_fwd), m^2/s^2
     ms_cal: float = 0.0  # EW mean square of (v_hat with the lagged calibration - v_fwd)
     compared_s: float = 0.0
+    ms_now: float = 0.0  # EW mean square of (speed - v_fwd) without the lag (the error as it stands)
+    measured_s: float = 0.0
     _hist: deque = field(default_factory=deque)  # (t_s, scale, offset), one per second
     _t_last: float = -math.inf
 
@@ -51,6 +53,11 @@ class CalibrationCheck:
             h.popleft()
         dt = t_s - self._t_last
         self._t_last = t_s
+        if 0.0 < dt <= 1.0:
+            a = dt / self.window_s if self.measured_s >= self.window_s else dt / max(self.measured_s + dt, dt)
+            e = speed_mps - v_fwd_mps
+            self.ms_now += a * (e * e - self.ms_now)
+            self.measured_s += dt
         t_h, s_lag, o_lag = h[0]
         if t_h > t_s - self.lag_s or not (0.0 < dt <= 1.0) or 1.0 + s_lag <= 0.0:
             return  # no calibration old enough yet, or a pause (the next sample restarts the rate)
@@ -60,6 +67,14 @@ class CalibrationCheck:
         self.ms_raw += a * (e_raw * e_raw - self.ms_raw)
         self.ms_cal += a * (e_cal * e_cal - self.ms_cal)
         self.compared_s += dt
+
+    def rms_error_mps(self, calibrated: bool) -> float | None:
+        """RMS of the network's error against the GNSS-aided speed over the last ``window_s``: with
+        the lagged calibration applied (once ``min_compared_s`` of that comparison are in), or as it
+        is (once ``min_compared_s`` of speeds are in); None before."""
+        if calibrated:
+            return math.sqrt(max(self.ms_cal, 0.0)) if self.compared_s >= self.min_compared_s else None
+        return math.sqrt(max(self.ms_now, 0.0)) if self.measured_s >= self.min_compared_s else None
 
     def use_calibration(self) -> bool:
         """Apply the scale/offset in an outage: it predicted clearly better than the speed as it is."""

@@ -45,19 +45,23 @@ def _error(kind: str, t: float) -> float:
         return OFFSET_BEFORE if t < A else 0.0
     if kind == "stable":
         return OFFSET_BEFORE
+    if kind == "biased":  # a network far out of its depth: 2.5 m/s low all along (an unseen car at speed)
+        return -2.5
     return OFFSET_BEFORE if int(t // 8.0) % 2 == 0 else -OFFSET_BEFORE  # "segments"
 
 
-def _run(res, apply_in_outages: str, kind: str = "jump", outage_error_tau_s: float = 0.0, probe=None):
+def _run(res, apply_in_outages: str, kind: str = "jump", outage_error_tau_s: float = 0.0, probe=None, nav_out=None, **odometer):
     la = res.lever_arms
     cfg = NavConfig(
         lever_arms=LeverArmConfig(gnss_antenna_v_m=la.antenna_from_imu_v, wheel_point_v_m=tuple(-np.asarray(la.imu_from_axle_v))),
         mounting=MountingConfig(euler_deg=tuple(np.degrees(dcm_to_euler(res.C_bv))), status="coarse"),
         # the check's lag and evidence shortened to fit the 45 s of driving before this outage
         odometer=OdometerConfig(pseudo_calibration_in_outages=apply_in_outages, calibration_check_lag_s=10.0,
-                                calibration_check_min_s=10.0, outage_error_tau_s=outage_error_tau_s),
+                                calibration_check_min_s=10.0, outage_error_tau_s=outage_error_tau_s, **odometer),
     )
     nav = Navigator(cfg)
+    if nav_out is not None:
+        nav_out.append(nav)
     t, W, F, v = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b, res.truth.speed_mps
     rng = np.random.default_rng(3)
     gi = 0
@@ -174,3 +178,23 @@ def test_the_navigators_measurement_is_the_filtered_speed_at_its_own_instant():
             assert o.measurement_t_s == pytest.approx(o.t_s - delay_s) and o.measurement_mps == o.speed_filtered_mps
             assert o.zero_velocity == (o.speed_filtered_mps < cfg.zero_velocity_mps)
         assert any(o.speed_raw_mps < 0.0 for o in outs) and any(o.speed_raw_mps != o.speed_filtered_mps for o in outs)
+
+
+def test_a_network_far_off_before_the_outage_is_refused_in_it(sim):
+    """A network 2.5 m/s off while GNSS is good (measured against the GNSS-aided speed): with
+    outage_refuse_above_mps it is not used in the outage (counted), and the outage speed is what NHC
+    alone gives; taken as the outage error model says, it pulls the speed; with its std raised to the
+    measured RMS (outage_error_from_recent) it pulls less."""
+    navs: list = []
+    used = _run(sim, "never", "biased", outage_error_tau_s=5.0, outage_error_from_recent=False, outage_refuse_above_mps=0.0)[0]
+    raised = _run(sim, "never", "biased", outage_error_tau_s=5.0, outage_error_from_recent=True, outage_refuse_above_mps=0.0,
+                  nav_out=navs)[0]  # fmt: skip
+    refused = _run(sim, "never", "biased", outage_error_tau_s=5.0, outage_error_from_recent=True,
+                   outage_refuse_above_mps=1.0, nav_out=navs)[0]  # fmt: skip
+    print(f"\nnetwork 2.5 m/s low, mean speed error in the outage: used {used:+.2f}, std raised {raised:+.2f}, refused {refused:+.2f}")
+    c_raised, c_refused = navs[0].health.counters, navs[1].health.counters
+    assert c_raised["pseudo_odo_outage_sd_raised"] == 1 and c_raised["pseudo_odo_refused_in_outage"] == 0
+    assert c_refused["pseudo_odo_refused_in_outage"] == 1
+    assert used < -0.5  # the setting matters: the biased network drags the speed down
+    assert abs(raised) < abs(used)
+    assert abs(refused) < 0.3
