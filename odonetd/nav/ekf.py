@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from odonetd.nav import earth
-from odonetd.nav.ins import gravity, radii
+from odonetd.nav.ins import NavState, _qmul, _rotvec_quat, gravity, radii
 from odonetd.nav.rotation import quat_conjugate, quat_multiply, quat_to_rotvec, rotvec_to_quat
 
 Array = np.ndarray
@@ -164,6 +164,7 @@ class Ekf:
         self.tau_a_s = float(tau_a_s)
         self.min_variance = float(min_variance)
         self._F = np.zeros((N, N))
+        self._Phi = np.zeros((N, N))
         self._I = np.eye(N)
         self._diag = np.arange(N) * (N + 1)
         self.repairs = 0
@@ -173,7 +174,9 @@ class Ekf:
         if dt <= 0.0:
             return
         F = dynamics_matrix(lat, h, v_n, C_bn, f_b, self.tau_g_s, self.tau_a_s, out=self._F)
-        Phi = self._I + F * dt
+        Phi = self._Phi
+        np.multiply(F, dt, out=Phi)
+        Phi.flat[self._diag] += 1.0  # Phi = I + F dt
         q = (self.q_density if q_density is None else q_density) * dt
         P = Phi @ self.P @ Phi.T
         P.flat[self._diag] += q
@@ -241,9 +244,14 @@ class Ekf:
         if held is not None:
             K[held] = 0.0
         dx = K @ y
-        A = self._I - K @ H
-        # Joseph form; symmetrised once per step in condition()
-        self.P = A @ P @ A.T + (K * r) @ K.T
+        # Joseph form A P A^T + K R K^T, A = I - K H, expanded with U = P H^T, S = H P H^T + R:
+        # P - K U^T - U K^T + K S K^T = P + X + X^T with X = (K S / 2 - U) K^T. Exact for any gain
+        # (held rows zeroed included) and symmetric by construction; one N x m x N product
+        # instead of two N^3 ones.
+        X = (0.5 * (K @ S) - PHt) @ K.T
+        P_new = X + X.T
+        P_new += P
+        self.P = P_new
         return dx
 
     def condition(self, full_check: bool) -> bool:
@@ -251,12 +259,14 @@ class Ekf:
 
         Returns True when P had to be repaired.
         """
-        P = self.P = 0.5 * (self.P + self.P.T)
-        d = P.flat[self._diag]
+        P = self.P + self.P.T
+        P *= 0.5
+        self.P = P
+        d = P.diagonal()
         repaired = False
-        if not np.all(np.isfinite(d)):
+        if not np.isfinite(d).all():
             raise FloatingPointError("Ekf: covariance has non-finite elements")
-        if (d < self.min_variance).any():
+        if d.min() < self.min_variance:
             P.flat[self._diag] = np.maximum(d, self.min_variance)
             repaired = True
         if full_check:
@@ -290,8 +300,6 @@ def correct(state, dx: Array):
     (``llh -= D^-1 dr``, ``v -= dv``, ``C_bn <- Exp(phi) C_bn``, ``b -= db``; Shin 2001 eq. 3.71.)
     The odometer and mounting entries are fed back by the navigator, which owns those estimates.
     """
-    from odonetd.nav.ins import NavState, _qmul, _rotvec_quat
-
     d = dx.tolist()
     lat, lon, h = state.llh.tolist()
     rm, rn = radii(lat)

@@ -447,12 +447,16 @@ class Navigator:
         C_bn = self._C_bn
         v_v, Hv = updates.wheel_velocity_v(st.v_n, C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
         h0 = Hv[0]
-        sd = np.sqrt(np.maximum(np.diag(P), 0.0))
+        sd = np.sqrt(np.maximum(P.diagonal(), 0.0))
         offset, outage_err = self._learned_offset(sd)
         speed, speed_sd = float(v_v[0]), float(math.sqrt(max(h0 @ P @ h0, 0.0)))
         if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
             speed = float(np.linalg.norm(st.v_n))
             speed_sd = float(np.sqrt(max(P[3, 3] + P[4, 4] + P[5, 5], 0.0)))
+        c_bn = C_bn.tolist()
+        c_bv = self._C_bv.tolist()
+        # C_bn C_bv^T: the vehicle frame's attitude
+        c_vn = [[a[0] * b[0] + a[1] * b[1] + a[2] * b[2] for b in c_bv] for a in c_bn]
         return NavSolution(
             t_s=st.t_s,
             mode=self._mode,
@@ -460,8 +464,8 @@ class Navigator:
             llh=st.llh.copy(),
             v_n=st.v_n.copy(),
             C_bn=C_bn.copy(),
-            euler_rad=dcm_to_euler(C_bn),
-            vehicle_euler_rad=dcm_to_euler(C_bn @ self._C_bv.T),
+            euler_rad=_euler(c_bn),
+            vehicle_euler_rad=_euler(c_vn),
             position_sd_m=sd[0:3],
             velocity_sd_mps=sd[3:6],
             attitude_sd_rad=sd[6:9],
@@ -469,7 +473,7 @@ class Navigator:
             accel_bias_mps2=st.b_a.copy(),
             speed_mps=speed,
             speed_sd_mps=speed_sd,
-            mounting_euler_rad=dcm_to_euler(self._C_bv),
+            mounting_euler_rad=_euler(c_bv),
             mounting_sd_rad=sd[17:19].copy(),
             mounting_status=self._mounting_status(sd),
             odo_scale=self._odo_scale,
@@ -687,15 +691,20 @@ class Navigator:
         _, q = self._held()
         self._ekf.predict(float(st.llh[0]), float(st.llh[2]), st.v_n, self._C_bn, f_b, dt, q)
         new = mechanise(st, self._inc_prev, inc, to.t_s)
-        lat0, h0 = float(st.llh[0]), float(st.llh[2])
+        lat0, lon0, h0 = st.llh.tolist()
+        lat1, lon1, h1 = new.llh.tolist()
         rm, rn = radii(lat0)
-        d = new.llh - st.llh
-        self._disp = self._disp + (d[0] * (rm + h0), d[1] * (rn + h0) * math.cos(lat0), -d[2])
-        self._disp_hist.append((to.t_s, self._disp))
-        while self._disp_hist[0][0] < to.t_s - self.cfg.gnss.max_latency_s - 0.1:
-            self._disp_hist.popleft()
-        C_bn_new = np.array(_qdcm(new.q_bn.tolist()))
-        self._track_mps += self._forward_speed(new.v_n, C_bn_new) - self._forward_speed(st.v_n, self._C_bn)
+        e0, e1, e2 = self._disp.tolist()
+        self._disp = np.array((e0 + (lat1 - lat0) * (rm + h0), e1 + (lon1 - lon0) * (rn + h0) * math.cos(lat0), e2 - (h1 - h0)))
+        hist = self._disp_hist
+        hist.append((to.t_s, self._disp))
+        t_keep = to.t_s - self.cfg.gnss.max_latency_s - 0.1
+        while hist[0][0] < t_keep:
+            hist.popleft()
+        C_bn_new = _qdcm(new.q_bn.tolist())
+        fwd = self._C_bv[0].tolist()  # the vehicle's forward axis in the body frame
+        self._track_mps += _along_axis(new.v_n.tolist(), C_bn_new, fwd) - _along_axis(st.v_n.tolist(), self._C_bn.tolist(), fwd)
+        C_bn_new = np.array(C_bn_new)
         self._state = new
         self._inc_prev = inc
         self._imu_prev = to
@@ -1419,6 +1428,21 @@ class Navigator:
         self._disp_hist.clear()
         self._disp_hist.append((sample.t_s, self._disp))
         self._align_imu.clear()
+
+
+def _euler(C) -> Array:
+    """(roll, pitch, yaw) of a rotation matrix given as nested Python sequences (as
+    :func:`odonetd.nav.rotation.dcm_to_euler`, on floats)."""
+    return np.array((math.atan2(C[2][1], C[2][2]), math.atan2(-C[2][0], math.hypot(C[2][1], C[2][2])),
+                     math.atan2(C[1][0], C[0][0])))
+
+
+def _along_axis(v_n, C_bn, fwd_b) -> float:
+    """``v_n`` along the body axis ``fwd_b`` (``(C_bn fwd_b) . v_n``), on Python sequences."""
+    c0, c1, c2 = C_bn
+    f0, f1, f2 = fwd_b
+    return ((c0[0] * f0 + c0[1] * f1 + c0[2] * f2) * v_n[0] + (c1[0] * f0 + c1[1] * f1 + c1[2] * f2) * v_n[1]
+            + (c2[0] * f0 + c2[1] * f1 + c2[2] * f2) * v_n[2])
 
 
 def ekf_dllh(llh: Array, d_ned: Array) -> Array:

@@ -54,34 +54,52 @@ def wheel_velocity_v(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, le
     Jacobian blocks: ``dv: C_nv``; ``phi: -C_nv [v_n x]``; ``db_g: [l_v x] C_bv``;
     ``mu: [v_iv x] - [l_v x][omega_v x]`` (columns y, z), with ``C_nv = C_bv C_bn^T``.
     """
-    C_nv = C_bv @ C_bn.T
-    c = C_nv.tolist()
+    # on Python floats: a dozen small numpy operations cost more than the arithmetic
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = C_bv.tolist()
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = C_bn.tolist()
+    # C_nv = C_bv C_bn^T: row i of C_nv is C_bv row i times C_bn^T
+    c = (
+        (a00 * b00 + a01 * b01 + a02 * b02, a00 * b10 + a01 * b11 + a02 * b12, a00 * b20 + a01 * b21 + a02 * b22),
+        (a10 * b00 + a11 * b01 + a12 * b02, a10 * b10 + a11 * b11 + a12 * b12, a10 * b20 + a11 * b21 + a12 * b22),
+        (a20 * b00 + a21 * b01 + a22 * b02, a20 * b10 + a21 * b11 + a22 * b12, a20 * b20 + a21 * b21 + a22 * b22),
+    )
     vn, ve, vd = v_n.tolist()
     lx, ly, lz = lever_v.tolist()
-    H = np.zeros((3, ekf.N))
-    H[:, 3:6] = C_nv
-    # -C_nv [v x]: row i is v x c_i
-    H[:, 6:9] = [
-        (ve * ci[2] - vd * ci[1], vd * ci[0] - vn * ci[2], vn * ci[1] - ve * ci[0]) for ci in c
-    ]
     vx = c[0][0] * vn + c[0][1] * ve + c[0][2] * vd
     vy = c[1][0] * vn + c[1][1] * ve + c[1][2] * vd
     vz = c[2][0] * vn + c[2][1] * ve + c[2][2] * vd
     if lx == 0.0 and ly == 0.0 and lz == 0.0:
-        # [v_iv x] columns y, z
-        H[:, 17:19] = ((-vz, vy), (0.0, -vx), (vx, 0.0))
-        return np.array((vx, vy, vz)), H
-    wx, wy, wz = (C_bv @ omega_nb_b).tolist()
-    # v_v = v_iv + omega_v x l_v
-    vx2 = vx + wy * lz - wz * ly
-    vy2 = vy + wz * lx - wx * lz
-    vz2 = vz + wx * ly - wy * lx
-    L = np.array(((0.0, -lz, ly), (lz, 0.0, -lx), (-ly, lx, 0.0)))
-    H[:, 9:12] = L @ C_bv
-    W = np.array(((0.0, -wz, wy), (wz, 0.0, -wx), (-wy, wx, 0.0)))
-    M = np.array(((0.0, -vz, vy), (vz, 0.0, -vx), (-vy, vx, 0.0))) - L @ W
-    H[:, 17:19] = M[:, 1:3]
-    return np.array((vx2, vy2, vz2)), H
+        v_v = (vx, vy, vz)
+        l_bg = None  # no lever arm: the gyro bias does not enter
+        m_mu = ((-vz, vy), (0.0, -vx), (vx, 0.0))  # [v_iv x] columns y, z
+    else:
+        ox, oy, oz = omega_nb_b.tolist()
+        # omega_v = C_bv omega_nb_b
+        wx = a00 * ox + a01 * oy + a02 * oz
+        wy = a10 * ox + a11 * oy + a12 * oz
+        wz = a20 * ox + a21 * oy + a22 * oz
+        # v_v = v_iv + omega_v x l_v
+        v_v = (vx + wy * lz - wz * ly, vy + wz * lx - wx * lz, vz + wx * ly - wy * lx)
+        # [l_v x] C_bv
+        l_bg = (
+            (ly * a20 - lz * a10, ly * a21 - lz * a11, ly * a22 - lz * a12),
+            (lz * a00 - lx * a20, lz * a01 - lx * a21, lz * a02 - lx * a22),
+            (lx * a10 - ly * a00, lx * a11 - ly * a01, lx * a12 - ly * a02),
+        )
+        # [v_iv x] - [l_v x][omega_v x], columns y and z ([l x][w x] = w l^T - (l . w) I)
+        lw = lx * wx + ly * wy + lz * wz
+        m_mu = (
+            (-vz - wx * ly, vy - wx * lz),
+            (-(wy * ly - lw), -vx - wy * lz),
+            (vx - wz * ly, -(wz * lz - lw)),
+        )
+    H = np.zeros((3, ekf.N))
+    H[:, ekf.VEL] = c
+    H[:, ekf.ATT] = [(ve * ci[2] - vd * ci[1], vd * ci[0] - vn * ci[2], vn * ci[1] - ve * ci[0]) for ci in c]  # -C_nv [v x]
+    if l_bg is not None:
+        H[:, ekf.BG] = l_bg
+    H[:, ekf.MOUNT] = m_mu
+    return np.array(v_v), H
 
 
 def nhc(v_v: Array, H_v: Array, sigma_mps: float) -> tuple[Array, Array, Array]:
