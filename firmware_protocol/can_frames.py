@@ -405,23 +405,53 @@ def _layout_for(frame: Any) -> FrameLayout:
         raise TypeError(f"not an odonetd CAN frame: {type(frame).__name__}") from None
 
 
-def encode(frame: Any, data_id: int | None = None) -> bytes:
-    """The 8 data bytes of ``frame`` (any of the frame dataclasses); the CRC is computed here."""
-    lay = _layout_for(frame)
-    word = 0
+def _encode_plan(lay: FrameLayout) -> tuple[tuple[tuple[Signal, int, int, int, int], ...], int]:
+    """The signals of ``lay`` to encode as (signal, mask, start, raw lo, raw hi), and the fill
+    bits (the bits no signal covers, where ``lay.fill``); made once per layout."""
     covered = 0
+    items = []
     for s in lay.signals:
         mask = (1 << s.length) - 1
         covered |= mask << s.start
-        if s.kind == "crc":
-            continue
-        if isinstance(frame, Ccvs1Frame) and frame.error:
+        if s.kind != "crc":
+            items.append((s, mask, s.start, *s.raw_range))
+    fill = ~covered & ((1 << 64) - 1) if lay.fill else 0
+    return tuple(items), fill
+
+
+_PLANS: dict[str, tuple[tuple[tuple[Signal, int, int, int, int], ...], int]] = {}
+
+
+def _to_raw_fast(lay: FrameLayout, s: Signal, value: Any, lo: int, hi: int) -> int:
+    """:func:`_to_raw` with the common cases first (a float in range, a bool, an int in range);
+    anything else, and every refusal, goes through :func:`_to_raw` itself."""
+    if value is not None:
+        kind = s.kind
+        if kind == "float" and type(value) is float and math.isfinite(value):
+            raw = round((value - s.offset) * s.per_unit)
+            if lo <= raw <= hi:
+                return raw
+        elif kind == "bool" and type(value) is bool:
+            return int(value)
+        elif kind == "int" and type(value) is int and lo <= value <= hi:
+            return value
+    return _to_raw(lay, s, value)
+
+
+def encode(frame: Any, data_id: int | None = None) -> bytes:
+    """The 8 data bytes of ``frame`` (any of the frame dataclasses); the CRC is computed here."""
+    lay = _layout_for(frame)
+    plan = _PLANS.get(lay.name)
+    if plan is None:
+        plan = _PLANS[lay.name] = _encode_plan(lay)
+    items, word = plan
+    j1939_error = isinstance(frame, Ccvs1Frame) and frame.error
+    for s, mask, start, lo, hi in items:
+        if j1939_error:
             raw = _J1939_ERROR  # the J1939 error indicator instead of a value
         else:
-            raw = _to_raw(lay, s, getattr(frame, s.attr))
-        word |= (raw & mask) << s.start
-    if lay.fill:
-        word |= ~covered & ((1 << 64) - 1)
+            raw = _to_raw_fast(lay, s, getattr(frame, s.attr), lo, hi)
+        word |= (raw & mask) << start
     data = bytearray(word.to_bytes(8, "little"))
     if lay.e2e:
         data[0] = e2e_crc(DATA_IDS[lay.name] if data_id is None else data_id, data)
