@@ -42,6 +42,13 @@ track that the segment does not resolve moves the speed now), and the best offse
 the edge of the search range; below ``min_speed_mps`` the line is too low to resolve. And it must be
 confirmed: the segment before (``update_every_s`` earlier) passed these tests too and put the track's
 offset within ``confirm_mps`` of this one.
+
+The work of a column is spread over the samples that follow it, so that no one sample carries it
+all: the spectrum on the column's own sample, the k evidence on the next, then the segment's search
+in blocks of ``SEARCH_BLOCK`` candidates, one block per sample (all of it done before the next
+column). The values are those of doing it at once; a measurement comes out on the sample that ends
+the search, carried to that sample along the track with the drift found
+(``track(t) - v(t) = d + r (t - t_column)``).
 """
 
 from __future__ import annotations
@@ -59,6 +66,11 @@ from odonetd.speed.config import WheelLineConfig
 from odonetd.speed.window import RingWindow
 
 Array = np.ndarray
+
+# offset/drift candidates scored per sample when a segment is searched: the search is spread over
+# ceil(candidates / SEARCH_BLOCK) samples (4 with the default grids). Fewer, larger blocks deliver the
+# measurement sooner: its delay feeds back into the next segments through the filter's speed.
+SEARCH_BLOCK = 640
 
 
 @dataclass(frozen=True)
@@ -91,13 +103,20 @@ class WheelLineCounters:
 def whitened_log_power(x: Array, whiten_bins: int) -> Array:
     """(bins, channels) log power of ``x`` (samples, channels) minus its running median over frequency."""
     n = x.shape[0]
-    seg = (x - x.mean(axis=0)) * np.hanning(n)[:, None]
+    hann = _HANN.get(n)
+    if hann is None:
+        hann = _HANN[n] = np.hanning(n)[:, None]
+    seg = (x - x.mean(axis=0)) * hann
     p = np.abs(np.fft.rfft(seg, axis=0)) ** 2
     logp = np.log(p + 1e-30)
     half = whiten_bins // 2
-    padded = np.pad(logp, ((half, half), (0, 0)), mode="edge")
+    padded = np.concatenate((np.repeat(logp[:1], half, axis=0), logp, np.repeat(logp[-1:], half, axis=0)))  # edge values
     windows = np.lib.stride_tricks.sliding_window_view(padded, whiten_bins, axis=0)  # (bins, ch, w)
-    return logp - np.median(windows, axis=2)
+    # the median of the (odd) whiten_bins values: the middle one
+    return logp - np.partition(windows, half, axis=2)[..., half]
+
+
+_HANN: dict[int, Array] = {}  # Hann windows by length
 
 
 def line_score(
@@ -112,19 +131,30 @@ def line_score(
     score per row of ``L`` (rows, candidates) instead of over all of them (candidates,): the rows are
     then channels of one column (the k evidence per channel).
     """
-    cols = np.arange(L.shape[0])[:, None]
     n_bins = L.shape[1]
+    L_flat = np.ascontiguousarray(L).ravel()
+    row0 = (np.arange(L.shape[0]) * n_bins)[:, None]  # flat index of each row's bin 0
     shape = f1_hz.shape if per_row else f1_hz.shape[1:]
     score = np.zeros(shape)
     terms = np.zeros(shape)
     for h in harmonics:
-        f = h * f1_hz
-        ok = (f >= f_lo) & (f <= f_hi)
-        x = np.clip(f / bin_hz, 0.0, n_bins - 1.001)
-        i0 = x.astype(int)
+        f = f1_hz if h == 1 else h * f1_hz
+        off = (f < f_lo) | (f > f_hi)
+        x = f / bin_hz
+        np.clip(x, 0.0, n_bins - 1.001, out=x)
+        i0 = x.astype(np.intp)
         w = x - i0
-        val = np.where(ok, (1.0 - w) * L[cols, i0] + w * L[cols, i0 + 1], 0.0)  # (rows, candidates)
+        i0 += row0
+        # (1 - w) L[i0] + w L[i0 + 1], in place (the terms outside [f_lo, f_hi] zero)
+        val = np.take(L_flat, i0)
+        val *= 1.0 - w
+        i0 += 1
+        upper = np.take(L_flat, i0)
+        upper *= w
+        val += upper
+        val[off] = 0.0
         score += val if per_row else val.sum(axis=0)
+        ok = ~off
         terms += ok if per_row else ok.sum(axis=0)
     return np.where(terms > 0, score / np.maximum(terms, 1.0), -np.inf)
 
@@ -199,6 +229,7 @@ class WheelLine:
         self._last_t = -math.inf
         self._epoch: int | None = None
         self._candidate: tuple[float, float] | None = None  # (time, offset) of the last segment that passed
+        self._job = None  # the work of the last column still to do (a generator, one step per sample)
 
     @property
     def k_known(self) -> bool:
@@ -229,20 +260,39 @@ class WheelLine:
         row[0], row[1], row[2] = track.track_mps, track.fused_mps, float(track.gnss_aided)
         self._nav.push(row)
         self._since_hop += 1
-        if not self._imu.full or self._since_hop < cfg.hop_samples:
-            return None
-        self._since_hop = 0
-        return self._column(t_s, track)
+        if self._imu.full and self._since_hop >= cfg.hop_samples:
+            self._since_hop = 0
+            if self._job is not None:  # not finished in time (a hop shorter than the search): finish it now
+                while self._job is not None:
+                    self._step_job(t_s, track)
+            self._job = self._column(t_s, self._imu.view()[0].copy(), self._nav.view()[0].copy(), track)
+        return self._step_job(t_s, track) if self._job is not None else None
 
-    def _column(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
+    def _step_job(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
+        """One step of the pending column's work; its measurement, carried to ``t_s``, when it ends with one."""
+        try:
+            next(self._job)
+            return None
+        except StopIteration as done:
+            self._job = None
+            m = done.value
+        if m is None:
+            return None
+        t_col, d, r, contrast_, k = m
+        d_now = d + r * (t_s - t_col)  # the track's offset, carried from the column to now
+        return WheelLineSpeed(t_s, track.track_mps - d_now, self.cfg.sigma_mps, d_now, contrast_, k)
+
+    def _column(self, t_s: float, imu: Array, nav: Array, track: SpeedTrack):
+        """The work of one spectrogram column, a generator yielding between the steps (module
+        docstring); returns (column time, offset, drift, contrast, k) of a measurement, or None."""
         cfg = self.cfg
         n = cfg.window_samples
-        W = whitened_log_power(self._imu.view()[0], cfg.whiten_bins)  # (bins, channels)
-        nav = self._nav.view()[0]  # oldest first
-        track_c, fused_c, aided_c = nav[n // 2]  # at the spectrum's centre
+        W = whitened_log_power(imu, cfg.whiten_bins)  # (bins, channels)
+        track_c, fused_c, aided_c = nav[n // 2]  # at the spectrum's centre (nav oldest first)
         self.counters.columns += 1
         self._cols.append((W, t_s - (n - 1 - n // 2) / self.rate_hz, float(track_c), float(fused_c)))
         if aided_c and nav[-1, 2] and fused_c >= cfg.min_speed_mps:
+            yield
             self._learn_k(W, float(fused_c))
         self._since_update += 1
         if track.gnss_aided and not cfg.use_with_gnss:
@@ -252,7 +302,8 @@ class WheelLine:
         if track.fused_mps < cfg.min_speed_mps:
             return None
         self._since_update = 0
-        return self._measure(t_s, track)
+        yield
+        return (yield from self._measure(t_s, track))
 
     def _learn_k(self, W: Array, speed_mps: float) -> None:
         """Add one column's evidence for each candidate k and channel (the filter's speed taken as true);
@@ -273,7 +324,9 @@ class WheelLine:
             j = int(np.argmin(np.abs(self._k_grid - self.k_hz_per_mps)))
             self._w, self._w_learned = channel_weights(self._k_score, j), True
 
-    def _measure(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
+    def _measure(self, t_s: float, track: SpeedTrack):
+        """The segment's search (a generator: one block of candidates per step); returns
+        (t_s, offset, drift, contrast, k) of a measurement, or None."""
         cfg = self.cfg
         L = np.stack([c[0] for c in self._cols]) @ self._w  # (columns, bins): the channels weighted
         tc = np.array([c[1] for c in self._cols]) - t_s
@@ -282,8 +335,16 @@ class WheelLine:
         if moving.sum() < cfg.min_moving_fraction * len(tr):
             return None
         d_prior = track.track_mps - track.fused_mps  # the filter's own belief, the centre of the search
-        v = tr[moving, None] - d_prior - self._d_grid[None, :] - self._r_grid[None, :] * tc[moving, None]
-        score = line_score(L[moving], self.k_hz_per_mps * v, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
+        L_m, tr_m, tc_m = L[moving], tr[moving, None] - d_prior, tc[moving, None]
+        k = self.k_hz_per_mps
+        n_cand = self._d_grid.size
+        score = np.empty(n_cand)
+        for lo in range(0, n_cand, SEARCH_BLOCK):
+            if lo:
+                yield
+            b = slice(lo, lo + SEARCH_BLOCK)
+            v = tr_m - self._d_grid[None, b] - self._r_grid[None, b] * tc_m
+            score[b] = line_score(L_m, k * v, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
         j, c = contrast(score)
         if c < cfg.min_contrast:
             self.counters.refused_contrast += 1
@@ -307,4 +368,4 @@ class WheelLine:
             self.counters.refused_unconfirmed += 1
             return None
         self.counters.measurements += 1
-        return WheelLineSpeed(t_s, track.track_mps - d, cfg.sigma_mps, d, c, self.k_hz_per_mps)
+        return t_s, d, float(self._r_grid[j]), c, k

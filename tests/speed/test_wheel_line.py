@@ -130,6 +130,28 @@ def test_a_measurement_is_made_only_when_the_segment_before_agrees():
     assert b == [x for x in a if x not in held] and confirmed.counters.refused_unconfirmed == len(held)
 
 
+def test_the_search_spread_over_samples_decides_as_the_search_at_once(monkeypatch):
+    """A column's search done in blocks over the following samples makes the same decisions as the
+    whole search on one sample, and its measurements, carried to the sample that ends the search,
+    are as good."""
+    import odonetd.speed.wheel_line as wl_mod
+
+    t, v, imu = _drive(line_amp=0.06)
+    cfg = WheelLineConfig(enabled=True, k_hz_per_mps=K_TRUE)
+    spread = WheelLine(cfg, RATE)
+    out_spread = _run(spread, t, v, imu)
+    n_blocks = math.ceil(spread._d_grid.size / wl_mod.SEARCH_BLOCK)
+    monkeypatch.setattr(wl_mod, "SEARCH_BLOCK", 10**9)  # one block: the search on the column's own sample
+    at_once = WheelLine(cfg, RATE)
+    out_once = _run(at_once, t, v, imu)
+    assert out_spread and dataclasses.asdict(spread.counters) == dataclasses.asdict(at_once.counters)
+    assert 1 < n_blocks < cfg.hop_samples
+    for (ts, vs, ms), (to, vo, mo) in zip(out_spread, out_once):
+        assert 0.0 < ts - to <= cfg.hop_samples / RATE
+        assert abs(ms.contrast - mo.contrast) < 1e-12
+        assert abs(ms.speed_mps - vs) < 0.15 and abs(mo.speed_mps - vo) < 0.15
+
+
 def test_a_gap_or_a_navigator_restart_starts_the_segment_again():
     t, v, imu = _drive(line_amp=0.06)
     cfg = WheelLineConfig(enabled=True, k_hz_per_mps=K_TRUE)
