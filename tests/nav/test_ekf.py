@@ -213,6 +213,28 @@ def test_held_states_keep_their_estimate_and_covariance():
     assert np.trace(g.P[:15, :15]) <= np.trace(f.P[:15, :15]) <= np.trace(P0[:15, :15])
 
 
+@pytest.mark.parametrize("m", [1, 2, 3])
+def test_update_equals_the_joseph_product_form_with_held_states(m):
+    """The update's expanded Joseph form is A P A^T + K R K^T (A = I - K H) for the gain with
+    the held rows zeroed, to rounding, and symmetric to the bit."""
+    rng = np.random.default_rng(10 + m)
+    P0 = _random_spd(ekf.N, rng)
+    held = np.zeros(ekf.N, dtype=bool)
+    held[15:19] = True
+    H = rng.normal(size=(m, ekf.N))
+    r = rng.uniform(0.05, 0.5, m)
+    y = rng.normal(size=m) * 0.1
+    f = ekf.Ekf(P0, np.zeros(ekf.N), 3600, 3600)
+    dx, _, _ = f.update(y, H, r, gate=1e9, held=held)
+    S = H @ P0 @ H.T + np.diag(r)
+    K = P0 @ H.T @ np.linalg.inv(S)
+    K[held] = 0.0
+    A = np.eye(ekf.N) - K @ H
+    assert np.allclose(dx, K @ y, rtol=1e-12, atol=1e-15)
+    assert np.allclose(f.P, A @ P0 @ A.T + (K * r) @ K.T, rtol=1e-12, atol=1e-14)
+    assert np.array_equal(f.P, f.P.T)
+
+
 def test_predict_is_phi_p_phi_t_plus_q():
     rng = np.random.default_rng(5)
     P0 = _random_spd(ekf.N, rng)
