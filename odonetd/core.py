@@ -75,7 +75,7 @@ from odonetd.gnss.ubx_fix import UbxFixAssembler
 from odonetd.gnss.ubx_stream import UbxFramer, UbxParseError, parse_frame
 from odonetd.health import Health
 from odonetd.io.can_output import OutFrame
-from odonetd.nav.navigator import FusionMode, Navigator, NavSolution, PersistedNavState
+from odonetd.nav.navigator import FusionMode, Navigator, NavSolution, PersistedNavState, SpeedSolution
 from odonetd.speed.cleaning import compensate
 from odonetd.speed.pseudo_odometer import PseudoOdometer, PseudoOdoOutput
 from odonetd.speed.wheel_line import WheelLine
@@ -88,6 +88,10 @@ _SAT_BITS = (
     | ImuStatus.ACCEL_SAT_X | ImuStatus.ACCEL_SAT_Y | ImuStatus.ACCEL_SAT_Z
 )
 _FAULT_BITS = ImuStatus.GYRO_SELF_TEST_FAIL | ImuStatus.ACCEL_SELF_TEST_FAIL | ImuStatus.SENSOR_ERROR
+# the status bits as plain ints: tested on every sample, where enum.Flag arithmetic is slow
+_SAT_MASK = int(_SAT_BITS)
+_FAULT_MASK = int(_FAULT_BITS)
+_DROPPED_MASK = int(ImuStatus.SAMPLES_DROPPED)
 # Beyond the range of any MEMS IMU (gyros reach +-4000 deg/s = 70 rad/s, accelerometers +-32 g):
 # a sample past these is no measurement (a firmware fault, values at the link's int32 limits) and
 # is handled as a saturated one: counted (imu.out_of_range), the frames flagged, still integrated
@@ -212,8 +216,8 @@ class _Counters:
     rate_mismatch: bool = False
     latency_s: float | None = None
     pvt_rx: dict = field(default_factory=dict)
-    prev_raw: np.ndarray | None = None  # last IMU sample (6 values), for the stuck-axis test
-    same_run: np.ndarray = field(default_factory=lambda: np.zeros(6, dtype=int))  # repeats per axis
+    prev_raw: tuple[float, ...] | None = None  # last IMU sample (6 values), for the stuck-axis test
+    same_run: list[int] = field(default_factory=lambda: [0] * 6)  # repeats per axis
     wheel_line_t: float = -math.inf  # time of the wheel line's last measurement
     fix_refused_t: float | None = None  # time of the last fix refused as implausible or for its time label
 
@@ -474,31 +478,37 @@ class ProcessingCore:
             self.health.set_state("imu.stream", "streaming", f"after {t_rx - c.last_imu_rx:.1f} s of silence")
         c.last_imu_rx = t_rx
         status = int(msg.status)
-        if status & _SAT_BITS:
+        if status & _SAT_MASK:
             self.health.count("imu.saturated")
             c.fault_until = t + cfg.core.fault_hold_s
-        if status & _FAULT_BITS:
+        if status & _FAULT_MASK:
             self.health.count("imu.sensor_fault")
             c.fault_until = t + cfg.core.fault_hold_s
-        if status & ImuStatus.SAMPLES_DROPPED:
+        if status & _DROPPED_MASK:
             self.health.count("imu.samples_dropped")
-        omega = np.array(msg.omega_ib_b, dtype=float)
-        f = np.array(msg.f_ib_b, dtype=float)
-        if not (np.all(np.isfinite(omega)) and np.all(np.isfinite(f))):
+        # the checks on Python floats (six values: numpy's per-call cost would dominate)
+        w0, w1, w2 = msg.omega_ib_b
+        a0, a1, a2 = msg.f_ib_b
+        raw = (float(w0), float(w1), float(w2), float(a0), float(a1), float(a2))
+        omega = np.array(raw[0:3])
+        f = np.array(raw[3:6])
+        if not all(map(math.isfinite, raw)):
             self.health.count("imu.non_finite")
             c.fault_until = t + cfg.core.fault_hold_s
             if self.pseudo is not None:
                 self.pseudo.push(t, omega, f)  # counted and resets its window
             return self._outputs(t, tstate, None)
-        if np.any(np.abs(omega) > _GYRO_LIMIT_RAD_S) or np.any(np.abs(f) > _ACCEL_LIMIT_MPS2):
+        if max(abs(raw[0]), abs(raw[1]), abs(raw[2])) > _GYRO_LIMIT_RAD_S or max(abs(raw[3]), abs(raw[4]), abs(raw[5])) > _ACCEL_LIMIT_MPS2:
             self.health.count("imu.out_of_range")
             c.fault_until = t + cfg.core.fault_hold_s
-        raw = np.concatenate([omega, f])
-        if c.prev_raw is not None:
-            c.same_run = np.where(raw == c.prev_raw, c.same_run + 1, 0)
+        prev, run = c.prev_raw, c.same_run
+        if prev is not None:
+            for i in range(6):
+                run[i] = run[i] + 1 if raw[i] == prev[i] else 0
         c.prev_raw = raw
-        if np.any(c.same_run >= cfg.core.stuck_samples):
-            if np.any(c.same_run == cfg.core.stuck_samples):
+        stuck = cfg.core.stuck_samples
+        if max(run) >= stuck:
+            if stuck in run:
                 self.health.count("imu.stuck_axis")  # once per episode and axis
             c.fault_until = t + cfg.core.fault_hold_s
         if c.last_imu_t is not None:
@@ -576,14 +586,21 @@ class ProcessingCore:
 
     def _outputs(self, t: float, tstate: str, pseudo: PseudoOdoOutput | None) -> list[Output]:
         out: list[Output] = []
-        sol = self.nav.solution if self.nav_running else None
+        speed_due = self._speed_sched.due(t)
+        status_due = self._status_sched.due(t)
+        esf_due = self._esf_sched is not None and self._esf_sched.due(t)
+        sol: NavSolution | SpeedSolution | None = None
+        if self.nav_running:
+            # the whole solution where the status frames or the sample's observer need it; the speed
+            # frames alone need its speed part
+            sol = self.nav.solution if status_due or self.on_sample is not None else self.nav.speed_solution
         speed_frame = None
-        if self._speed_sched.due(t):
+        if speed_due:
             speed_frame = self._speed_frame(t, tstate, sol)
             out.append(self._emit_speed(t, speed_frame))
-        if self._status_sched.due(t):
+        if status_due:
             out.extend(self._status_frames(t, sol, imu_stale=False))
-        if self._esf_sched is not None and self._esf_sched.due(t):
+        if esf_due:
             if speed_frame is None:
                 speed_frame = self._speed_frame(t, tstate, sol)
             if speed_frame.valid and speed_frame.speed_mps is not None:
@@ -593,7 +610,7 @@ class ProcessingCore:
             self.on_sample(CoreSample(t, tstate, sol, pseudo, speed_frame, self.nav.C_bv))
         return out
 
-    def _speed_frame(self, t: float, tstate: str, sol: NavSolution | None) -> cf.SpeedFrame:
+    def _speed_frame(self, t: float, tstate: str, sol: NavSolution | SpeedSolution | None) -> cf.SpeedFrame:
         cfg = self.cfg.core
         c = self._c
         fault = bool(t < c.fault_until or c.rate_mismatch)
@@ -629,7 +646,7 @@ class ProcessingCore:
             )
         return cf.SpeedFrame.not_available(counter)
 
-    def _gnss_disagrees(self, t: float, sol: NavSolution) -> bool:
+    def _gnss_disagrees(self, t: float, sol: NavSolution | SpeedSolution) -> bool:
         """Usable fixes keep arriving but the filter has taken none for a while: the filter and GNSS
         disagree (an IMU fault, a GNSS jump), which is not an outage: the speed is flagged degraded.
         So is a receiver whose fixes were refused within the last second as implausible
@@ -643,7 +660,7 @@ class ProcessingCore:
         sd = np.asarray(fix.sd_ned_m, dtype=float)
         return bool(not fix.has_sd or max(sd[0], sd[1]) <= self.cfg.nav.gnss.max_sd_m)
 
-    def _standstill(self, sol: NavSolution) -> bool:
+    def _standstill(self, sol: NavSolution | SpeedSolution) -> bool:
         """The speed frame's zero-velocity flag (module docstring)."""
         thr = self.cfg.speed.zero_velocity_mps + 2.0 * sol.speed_sd_mps
         return bool(sol.stationary and abs(sol.speed_mps) <= thr)

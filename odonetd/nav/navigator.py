@@ -121,6 +121,19 @@ class SpeedTrack:
     gnss_aided: bool  # fixes are being used (fused_mps is then good enough to learn from)
 
 
+@dataclass(frozen=True, slots=True)
+class SpeedSolution:
+    """The part of :class:`NavSolution` a speed frame needs (:attr:`Navigator.speed_solution`)."""
+
+    t_s: float
+    initialised: bool
+    speed_mps: float  # forward speed of the wheel measurement point
+    speed_sd_mps: float
+    time_since_gnss_s: float
+    stationary: bool
+    integrity: IntegrityLevel = "ok"
+
+
 @dataclass
 class _OutageError:
     """The network's error in a GNSS outage (:meth:`Navigator._outage_error_update`): where it stands
@@ -445,14 +458,9 @@ class Navigator:
             return None
         P = self._ekf.P
         C_bn = self._C_bn
-        v_v, Hv = updates.wheel_velocity_v(st.v_n, C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
-        h0 = Hv[0]
         sd = np.sqrt(np.maximum(P.diagonal(), 0.0))
         offset, outage_err = self._learned_offset(sd)
-        speed, speed_sd = float(v_v[0]), float(math.sqrt(max(h0 @ P @ h0, 0.0)))
-        if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
-            speed = float(np.linalg.norm(st.v_n))
-            speed_sd = float(np.sqrt(max(P[3, 3] + P[4, 4] + P[5, 5], 0.0)))
+        speed, speed_sd = self._speed_and_sd()
         c_bn = C_bn.tolist()
         c_bv = self._C_bv.tolist()
         # C_bn C_bv^T: the vehicle frame's attitude
@@ -485,6 +493,35 @@ class Navigator:
             integrity=self._integrity.level if self._integrity is not None else "ok",
             outage_speed_error_mps=outage_err,
         )
+
+    @property
+    def speed_solution(self) -> SpeedSolution | None:
+        """The speed, its std and the flags of :attr:`solution`, without the rest of it (None while
+        initialising)."""
+        st = self._state
+        if st is None:
+            return None
+        speed, speed_sd = self._speed_and_sd()
+        return SpeedSolution(
+            st.t_s,
+            self._mode in (FusionMode.GNSS_AIDED, FusionMode.DEAD_RECKONING),
+            speed,
+            speed_sd,
+            st.t_s - self._t_last_gnss,
+            bool(self._stationary),
+            self._integrity.level if self._integrity is not None else "ok",
+        )
+
+    def _speed_and_sd(self) -> tuple[float, float]:
+        """The forward speed of the wheel point and its std (the ground speed while the forward axis
+        is searched)."""
+        st = self._state
+        P = self._ekf.P
+        if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
+            return float(np.linalg.norm(st.v_n)), float(np.sqrt(max(P[3, 3] + P[4, 4] + P[5, 5], 0.0)))
+        v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        h0 = Hv[0]
+        return float(v_v[0]), float(math.sqrt(max(h0 @ P @ h0, 0.0)))
 
     def speed_track(self) -> SpeedTrack | None:
         """The filter's forward speed and its track (None until aligned).
@@ -1191,7 +1228,8 @@ class Navigator:
         streak = self._streaks.get(kind)
         if streak is None or len(streak) != len(y):
             streak = self._streaks[kind] = np.zeros(len(y), dtype=int)
-        soft = streak >= self._soft_after if self._soft_after > 0 else None
+        # components rejected soft_after times in a row may be soft-used (None: none of them)
+        soft = streak >= self._soft_after if self._soft_after > 0 and streak.max() >= self._soft_after else None
         inflate = kind in self._inflate_kinds
         if kind in self._inflate_at_once:  # validated before it came: a rejection says the filter is off
             soft, inflate = np.ones(len(y), dtype=bool), True
@@ -1211,8 +1249,8 @@ class Navigator:
             streak[~acc & ~inflated] += 1
             n_soft = int(inflated.sum())
         else:
+            streak += 1
             streak[acc] = 0
-            streak[~acc] += 1
             n_soft = 0
         self._health.record(kind, self._state.t_s, float(nis.max()), gate, len(y), n_acc, n_soft)
         if dx is not None:

@@ -347,3 +347,13 @@ def test_gnss_aided_bus_speed_is_not_pulled_by_a_biased_pseudo_odometer(tiny_mod
     moving = [s for ti, s in sp if s.valid and drive.speed_ref.at(np.array([ti]))[0] > 1.0]
     assert len(moving) > 3000
     assert not any(s.zero_velocity for s in moving)
+
+
+def test_speed_solution_is_the_speed_part_of_the_solution(tiny_model, records):
+    """The speed frames are made from Navigator.speed_solution where nothing needs the whole
+    solution: it carries the same values as the solution's fields of the same name."""
+    core, _ = run(demo_cfg(tiny_model), records, until_s=60)
+    sol, ss = core.nav.solution, core.nav.speed_solution
+    assert sol is not None and ss is not None
+    for name in ("t_s", "initialised", "speed_mps", "speed_sd_mps", "time_since_gnss_s", "stationary", "integrity"):
+        assert getattr(ss, name) == getattr(sol, name), name
