@@ -3,6 +3,7 @@
 
     python tools/bench.py --json                 # all figures, one JSON object on stdout
     python tools/bench.py --realtime-s 30        # longer real-time run
+    python tools/bench.py --json --worst-over REC.orec...   # also the worst single sample of recordings
 
 Figures:
 
@@ -17,6 +18,12 @@ Figures:
 - ``first_frame_s``: from starting that process to its first valid speed frame (Python start-up,
   model load, opening the inputs, the window's one second of samples; the inputs start
   streaming when the process opens them); ``first_frame_after_data_s`` from the first input byte.
+
+- ``worst_over`` (with ``--worst-over``): recordings (``tools/drive_to_recording.py``, e.g. of the
+  development drives with GNSS outages) replayed through the core as fast as possible, the default
+  configuration (a new box); per recording the samples and the p50 / p99 / max of the time of one
+  ``feed`` call carrying IMU samples, and the max of one carrying UBX bytes; ``max_us`` the worst
+  IMU one over all of them.
 
 The model is the shipped ``models/odonet.onnx`` unless ``--onnx``/``--card`` name another.
 """
@@ -81,6 +88,32 @@ def bench_core(records, onnx: Path, card: Path) -> dict:
         "replay_samples_per_s": round(n_imu / wall, 1),
         "samples": n_imu,
     }
+
+
+def bench_worst(paths: list[Path], onnx: Path, card: Path) -> dict:
+    """The worst single sample over recordings replayed through the core (module docstring)."""
+    per_rec = {}
+    for path in paths:
+        cfg = config_from_mapping({"speed": {"model": {"onnx_path": str(onnx), "card_path": str(card)}}})
+        core = ProcessingCore(cfg, load_model(cfg))
+        imu_us: list[float] = []
+        gnss_max = 0.0
+        for r in read_recording(path):
+            if r.source == "note":
+                continue
+            a = time.perf_counter()
+            core.feed(r.source, r.payload, r.t_rx)
+            b = time.perf_counter()
+            core.tick(r.t_rx)
+            if r.source == "imu":
+                imu_us.append((b - a) * 1e6)
+            else:
+                gnss_max = max(gnss_max, (b - a) * 1e6)
+        x = np.array(imu_us)
+        per_rec[path.stem] = {"samples": int(x.size), "p50_us": round(float(np.percentile(x, 50)), 1),
+                              "p99_us": round(float(np.percentile(x, 99)), 1), "max_us": round(float(x.max()), 1),
+                              "max_gnss_us": round(gnss_max, 1)}
+    return {"recordings": per_rec, "max_us": max(v["max_us"] for v in per_rec.values())}
 
 
 def _proc_cpu_s(pid: int) -> float:
@@ -180,6 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--onnx", type=Path, default=REPO / "models" / "odonet.onnx")
     ap.add_argument("--card", type=Path, default=REPO / "models" / "odonet.json")
     ap.add_argument("--realtime-s", type=float, default=20.0, help="length of the real-time run (0: skip it)")
+    ap.add_argument("--worst-over", type=Path, nargs="+", default=[], metavar="REC",
+                    help="recordings (tools/drive_to_recording.py) to replay for the worst single sample")
     args = ap.parse_args(argv)
     import logging
 
@@ -192,6 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     out = bench_core(records, args.onnx, args.card)
     if args.realtime_s > 0:
         out.update(bench_realtime(records, args.onnx, args.card, args.realtime_s))
+    if args.worst_over:
+        out["worst_over"] = bench_worst(args.worst_over, args.onnx, args.card)
     out["machine"] = f"{os.uname().machine}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
     if args.json:
         print(json.dumps(out))

@@ -213,6 +213,8 @@ class Ekf:
         are used anyway with ``r`` inflated so that their NIS equals the gate.
         Returns ``(dx or None, nis, accepted)``; ``accepted`` is False for soft-used components.
         """
+        if len(y) == 1:
+            return self._update_scalar(float(y[0]), H[0], float(r[0]), gate, held, soft is not None and bool(soft[0]))
         P = self.P
         PHt = P @ H.T
         hph = (H * PHt.T).sum(axis=1)
@@ -229,6 +231,31 @@ class Ekf:
         if not accepted.any():
             return None, nis, accepted
         return self._apply(y, H, r, PHt, accepted, held), nis, accepted
+
+    def _update_scalar(
+        self, y: float, h: Array, r: float, gate: float, held: Array | None, soft: bool
+    ) -> tuple[Array | None, Array, Array]:
+        """:meth:`update` for one component (the per-sample speed measurements): the same algebra
+        on vectors, ``u = P h``, ``s = h u + r``, ``k = u / s``, and P + X + X^T with
+        ``X = (s k / 2 - u) k^T`` (see :meth:`_apply`)."""
+        u = self.P @ h
+        hph = float(h @ u)
+        s = hph + r
+        nis = y * y / s
+        accepted = nis <= gate
+        if not accepted:
+            if not soft:
+                return None, np.array((nis,)), np.array((False,))
+            s = y * y / gate  # r inflated so that the NIS equals the gate
+        k = u / s
+        if held is not None:
+            k[held] = 0.0
+        dx = k * y
+        X = np.multiply.outer(0.5 * s * k - u, k)
+        P_new = X + X.T
+        P_new += self.P
+        self.P = P_new
+        return dx, np.array((nis,)), np.array((accepted,))
 
     def _apply(self, y: Array, H: Array, r: Array, PHt: Array, use: Array, held: Array | None) -> Array:
         P = self.P

@@ -519,9 +519,8 @@ class Navigator:
         P = self._ekf.P
         if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
             return float(np.linalg.norm(st.v_n)), float(np.sqrt(max(P[3, 3] + P[4, 4] + P[5, 5], 0.0)))
-        v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
-        h0 = Hv[0]
-        return float(v_v[0]), float(math.sqrt(max(h0 @ P @ h0, 0.0)))
+        speed, h0 = updates.wheel_forward_speed(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        return speed, float(math.sqrt(max(h0 @ P @ h0, 0.0)))
 
     def speed_track(self) -> SpeedTrack | None:
         """The filter's forward speed and its track (None until aligned).
@@ -1062,7 +1061,9 @@ class Navigator:
             self._health.count("speed_mounting_unknown")
             return
         st = self._state
-        v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        # a speed measures the forward row of the wheel point's velocity only
+        v_fwd, h_fwd = updates.wheel_forward_speed(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        v_v, Hv = (v_fwd,), h_fwd[None, :]
         if source == "pseudo":
             oc = self.cfg.odometer
             gnss = self._gnss_arriving()

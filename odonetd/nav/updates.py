@@ -54,7 +54,32 @@ def wheel_velocity_v(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, le
     Jacobian blocks: ``dv: C_nv``; ``phi: -C_nv [v_n x]``; ``db_g: [l_v x] C_bv``;
     ``mu: [v_iv x] - [l_v x][omega_v x]`` (columns y, z), with ``C_nv = C_bv C_bn^T``.
     """
-    # on Python floats: a dozen small numpy operations cost more than the arithmetic
+    v_v, c_nv, att, l_bg, m_mu = _wheel_velocity_parts(v_n, C_bn, C_bv, omega_nb_b, lever_v)
+    H = np.zeros((3, ekf.N))
+    H[:, ekf.VEL] = c_nv
+    H[:, ekf.ATT] = att
+    if l_bg is not None:
+        H[:, ekf.BG] = l_bg
+    H[:, ekf.MOUNT] = m_mu
+    return np.array(v_v), H
+
+
+def wheel_forward_speed(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, lever_v: Array) -> tuple[float, Array]:
+    """The forward row of :func:`wheel_velocity_v`: the wheel point's forward speed and its Jacobian (19,)."""
+    v_v, c_nv, att, l_bg, m_mu = _wheel_velocity_parts(v_n, C_bn, C_bv, omega_nb_b, lever_v)
+    h = np.zeros(ekf.N)
+    h[ekf.VEL] = c_nv[0]
+    h[ekf.ATT] = att[0]
+    if l_bg is not None:
+        h[ekf.BG] = l_bg[0]
+    h[ekf.MOUNT] = m_mu[0]
+    return v_v[0], h
+
+
+def _wheel_velocity_parts(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, lever_v: Array):
+    """:func:`wheel_velocity_v` on Python floats (a dozen small numpy operations cost more than the
+    arithmetic): ``v_v`` and the rows of the Jacobian blocks dv, phi, db_g (None without a lever
+    arm) and mu."""
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = C_bv.tolist()
     (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = C_bn.tolist()
     # C_nv = C_bv C_bn^T: row i of C_nv is C_bv row i times C_bn^T
@@ -68,38 +93,31 @@ def wheel_velocity_v(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, le
     vx = c[0][0] * vn + c[0][1] * ve + c[0][2] * vd
     vy = c[1][0] * vn + c[1][1] * ve + c[1][2] * vd
     vz = c[2][0] * vn + c[2][1] * ve + c[2][2] * vd
+    att = tuple((ve * ci[2] - vd * ci[1], vd * ci[0] - vn * ci[2], vn * ci[1] - ve * ci[0]) for ci in c)  # -C_nv [v x]
     if lx == 0.0 and ly == 0.0 and lz == 0.0:
-        v_v = (vx, vy, vz)
-        l_bg = None  # no lever arm: the gyro bias does not enter
-        m_mu = ((-vz, vy), (0.0, -vx), (vx, 0.0))  # [v_iv x] columns y, z
-    else:
-        ox, oy, oz = omega_nb_b.tolist()
-        # omega_v = C_bv omega_nb_b
-        wx = a00 * ox + a01 * oy + a02 * oz
-        wy = a10 * ox + a11 * oy + a12 * oz
-        wz = a20 * ox + a21 * oy + a22 * oz
-        # v_v = v_iv + omega_v x l_v
-        v_v = (vx + wy * lz - wz * ly, vy + wz * lx - wx * lz, vz + wx * ly - wy * lx)
-        # [l_v x] C_bv
-        l_bg = (
-            (ly * a20 - lz * a10, ly * a21 - lz * a11, ly * a22 - lz * a12),
-            (lz * a00 - lx * a20, lz * a01 - lx * a21, lz * a02 - lx * a22),
-            (lx * a10 - ly * a00, lx * a11 - ly * a01, lx * a12 - ly * a02),
-        )
-        # [v_iv x] - [l_v x][omega_v x], columns y and z ([l x][w x] = w l^T - (l . w) I)
-        lw = lx * wx + ly * wy + lz * wz
-        m_mu = (
-            (-vz - wx * ly, vy - wx * lz),
-            (-(wy * ly - lw), -vx - wy * lz),
-            (vx - wz * ly, -(wz * lz - lw)),
-        )
-    H = np.zeros((3, ekf.N))
-    H[:, ekf.VEL] = c
-    H[:, ekf.ATT] = [(ve * ci[2] - vd * ci[1], vd * ci[0] - vn * ci[2], vn * ci[1] - ve * ci[0]) for ci in c]  # -C_nv [v x]
-    if l_bg is not None:
-        H[:, ekf.BG] = l_bg
-    H[:, ekf.MOUNT] = m_mu
-    return np.array(v_v), H
+        # no lever arm: the gyro bias does not enter; mu: [v_iv x] columns y, z
+        return (vx, vy, vz), c, att, None, ((-vz, vy), (0.0, -vx), (vx, 0.0))
+    ox, oy, oz = omega_nb_b.tolist()
+    # omega_v = C_bv omega_nb_b
+    wx = a00 * ox + a01 * oy + a02 * oz
+    wy = a10 * ox + a11 * oy + a12 * oz
+    wz = a20 * ox + a21 * oy + a22 * oz
+    # v_v = v_iv + omega_v x l_v
+    v_v = (vx + wy * lz - wz * ly, vy + wz * lx - wx * lz, vz + wx * ly - wy * lx)
+    # [l_v x] C_bv
+    l_bg = (
+        (ly * a20 - lz * a10, ly * a21 - lz * a11, ly * a22 - lz * a12),
+        (lz * a00 - lx * a20, lz * a01 - lx * a21, lz * a02 - lx * a22),
+        (lx * a10 - ly * a00, lx * a11 - ly * a01, lx * a12 - ly * a02),
+    )
+    # [v_iv x] - [l_v x][omega_v x], columns y and z ([l x][w x] = w l^T - (l . w) I)
+    lw = lx * wx + ly * wy + lz * wz
+    m_mu = (
+        (-vz - wx * ly, vy - wx * lz),
+        (-(wy * ly - lw), -vx - wy * lz),
+        (vx - wz * ly, -(wz * lz - lw)),
+    )
+    return v_v, c, att, l_bg, m_mu
 
 
 def nhc(v_v: Array, H_v: Array, sigma_mps: float) -> tuple[Array, Array, Array]:

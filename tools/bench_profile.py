@@ -1,0 +1,165 @@
+#!/usr/bin/env python3
+"""Where the processing core's time goes: a per-stage breakdown and a cProfile of the bench replay.
+
+    python tools/bench_profile.py                  # stage table (wall time, no profiler overhead)
+    python tools/bench_profile.py --cprofile 25    # the cProfile top 25 by own time instead
+
+The replay is that of ``tools/bench.py`` (the demo drive's recording through
+``ProcessingCore.feed``). Stages are timed by wrapping the functions that implement them with
+``time.perf_counter`` (inclusive times; nested stages are subtracted from their parent, so the
+rows add up to the total). A stage whose function does not exist in the tree being measured is
+left out. Figures are microseconds per IMU sample (total over the replay / IMU samples).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import importlib
+import io
+import json
+import pstats
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tools"))
+
+import bench  # noqa: E402
+from odonetd.config import config_from_mapping  # noqa: E402
+from odonetd.core import ProcessingCore, load_model  # noqa: E402
+from odonetd.io.demo import ensure_demo_drive  # noqa: E402
+from odonetd.recorder import read_recording  # noqa: E402
+
+# (stage, parent stage or None, module, attribute path): the function whose calls are the stage
+STAGES = (
+    ("decode (IMU link)", None, "firmware_protocol.imu_link", "FrameDecoder.feed"),
+    ("decode (UBX + fix)", None, "odonetd.core", "ProcessingCore._feed_ubx_frame"),
+    ("time map", None, "odonetd.timesync", "TimeSync.on_imu"),
+    ("navigator", None, "odonetd.nav.navigator", "Navigator.add_imu"),
+    ("strapdown", "navigator", "odonetd.nav.navigator", "mechanise"),
+    ("covariance propagation", "navigator", "odonetd.nav.ekf", "Ekf.predict"),
+    ("covariance conditioning", "navigator", "odonetd.nav.ekf", "Ekf.condition"),
+    ("updates (GNSS)", "navigator", "odonetd.nav.navigator", "Navigator._gnss"),
+    ("updates (speed)", "navigator", "odonetd.nav.navigator", "Navigator._speed"),
+    ("updates (NHC/ZUPT per sample)", "navigator", "odonetd.nav.navigator", "Navigator._sample_updates"),
+    ("navigator solution", None, "odonetd.nav.navigator", "Navigator.solution.fget"),
+    ("navigator speed solution", None, "odonetd.nav.navigator", "Navigator.speed_solution.fget"),
+    ("cleaning", None, "odonetd.core", "compensate"),
+    ("pseudo-odometer (window+network+post-filter)", None, "odonetd.speed.pseudo_odometer", "PseudoOdometer.push"),
+    ("network (onnxruntime)", "pseudo-odometer (window+network+post-filter)", "odonetd.speed.model", "OdoNetModel.predict"),
+    ("wheel line", None, "odonetd.speed.wheel_line", "WheelLine.push"),
+    ("CAN encoding", None, "odonetd.core", "ProcessingCore._emit_speed"),
+    ("status frames", None, "odonetd.core", "ProcessingCore._status_frames"),
+)
+
+
+def _resolve(modname: str, path: str):
+    mod = importlib.import_module(modname)
+    parts = path.split(".")
+    owner = mod
+    for p in parts[:-1]:
+        owner = getattr(owner, p, None)
+        if owner is None:
+            return None, None, None
+    return mod, owner, parts[-1]
+
+
+CLOCK = time.perf_counter
+
+
+def _wrap(acc: dict, name: str):
+    def deco(fn):
+        def timed(*a, **kw):
+            t0 = CLOCK()
+            try:
+                return fn(*a, **kw)
+            finally:
+                acc[name] = acc.get(name, 0.0) + CLOCK() - t0
+        return timed
+    return deco
+
+
+def install(acc: dict) -> None:
+    for name, _, modname, path in STAGES:
+        parts = path.split(".")
+        if parts[-1] == "fget":  # a property
+            mod, owner, attr = _resolve(modname, ".".join(parts[:-1]))
+            prop = getattr(owner, attr, None) if owner is not None else None
+            if not isinstance(prop, property):
+                continue
+            setattr(owner, attr, property(_wrap(acc, name)(prop.fget)))
+        else:
+            mod, owner, attr = _resolve(modname, path)
+            fn = getattr(owner, attr, None) if owner is not None else None
+            if fn is None:
+                continue
+            setattr(owner, attr, _wrap(acc, name)(fn))
+
+
+def replay(records, core) -> tuple[float, int]:
+    n_imu = 0
+    t0 = CLOCK()
+    for r in records:
+        if r.source == "note":
+            continue
+        core.feed(r.source, r.payload, r.t_rx)
+        core.tick(r.t_rx)
+        if r.source == "imu" and r.payload[3] == 0x01:
+            n_imu += 1
+    return CLOCK() - t0, n_imu
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cprofile", type=int, default=0, metavar="N", help="also print the cProfile top N by own time")
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--cpu", action="store_true", help="this thread's CPU time instead of wall time (a loaded machine)")
+    args = ap.parse_args(argv)
+    global CLOCK
+    if args.cpu:
+        CLOCK = time.thread_time
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)
+    onnx, card = REPO / "models" / "odonet.onnx", REPO / "models" / "odonet.json"
+    _, rec = ensure_demo_drive()
+    records = list(read_recording(rec))
+    if args.cprofile:
+        cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
+        core = ProcessingCore(cfg, load_model(cfg))
+        pr = cProfile.Profile()
+        pr.enable()
+        replay(records, core)
+        pr.disable()
+        s = io.StringIO()
+        pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(args.cprofile)
+        text = s.getvalue()
+        print(text[text.find("   ncalls"):] if "ncalls" in text else text)
+        return 0
+    acc: dict[str, float] = {}
+    install(acc)
+    cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
+    core = ProcessingCore(cfg, load_model(cfg))
+    wall, n = replay(records, core)
+    own = dict(acc)
+    for name, parent, _, _ in STAGES:
+        if parent is not None and name in acc and parent in own:
+            own[parent] -= acc[name]
+    rows = [(name, own[name] / n * 1e6) for name, *_ in STAGES if name in own]
+    rows.append(("other (core glue, outputs, replay loop)", (wall - sum(acc[k] for k, p, *_ in STAGES if p is None and k in acc)) / n * 1e6))
+    out = {"samples": n, "total_us_per_sample": round(wall / n * 1e6, 1),
+           "stages_us_per_sample": {k: round(v, 1) for k, v in rows}}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{n} IMU samples, {wall / n * 1e6:.1f} us per sample in all (stage timers included)")
+        for k, v in rows:
+            print(f"  {k:48s} {v:8.1f} us  {100 * v / (wall / n * 1e6):5.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
