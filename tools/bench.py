@@ -22,8 +22,9 @@ Figures:
 - ``worst_over`` (with ``--worst-over``): recordings (``tools/drive_to_recording.py``, e.g. of the
   development drives with GNSS outages) replayed through the core as fast as possible, the default
   configuration (a new box); per recording the samples and the p50 / p99 / max of the time of one
-  ``feed`` call carrying IMU samples, and the max of one carrying UBX bytes; ``max_us`` the worst
-  IMU one over all of them.
+  ``feed`` call carrying IMU samples (wall time; ``p99_cpu_us`` / ``max_cpu_us`` the same in this
+  thread's CPU time, which leaves out the time the process was not running on a loaded machine),
+  and the max of one carrying UBX bytes; ``max_us`` / ``max_cpu_us`` the worst IMU one over all.
 
 The model is the shipped ``models/odonet.onnx`` unless ``--onnx``/``--card`` name another.
 """
@@ -97,23 +98,27 @@ def bench_worst(paths: list[Path], onnx: Path, card: Path) -> dict:
         cfg = config_from_mapping({"speed": {"model": {"onnx_path": str(onnx), "card_path": str(card)}}})
         core = ProcessingCore(cfg, load_model(cfg))
         imu_us: list[float] = []
+        imu_cpu_us: list[float] = []
         gnss_max = 0.0
         for r in read_recording(path):
             if r.source == "note":
                 continue
-            a = time.perf_counter()
+            a, a_cpu = time.perf_counter(), time.thread_time()
             core.feed(r.source, r.payload, r.t_rx)
-            b = time.perf_counter()
+            b, b_cpu = time.perf_counter(), time.thread_time()
             core.tick(r.t_rx)
             if r.source == "imu":
                 imu_us.append((b - a) * 1e6)
+                imu_cpu_us.append((b_cpu - a_cpu) * 1e6)
             else:
                 gnss_max = max(gnss_max, (b - a) * 1e6)
-        x = np.array(imu_us)
+        x, c = np.array(imu_us), np.array(imu_cpu_us)
         per_rec[path.stem] = {"samples": int(x.size), "p50_us": round(float(np.percentile(x, 50)), 1),
                               "p99_us": round(float(np.percentile(x, 99)), 1), "max_us": round(float(x.max()), 1),
+                              "p99_cpu_us": round(float(np.percentile(c, 99)), 1), "max_cpu_us": round(float(c.max()), 1),
                               "max_gnss_us": round(gnss_max, 1)}
-    return {"recordings": per_rec, "max_us": max(v["max_us"] for v in per_rec.values())}
+    return {"recordings": per_rec, "max_us": max(v["max_us"] for v in per_rec.values()),
+            "max_cpu_us": max(v["max_cpu_us"] for v in per_rec.values())}
 
 
 def _proc_cpu_s(pid: int) -> float:
