@@ -121,6 +121,19 @@ class SpeedTrack:
     gnss_aided: bool  # fixes are being used (fused_mps is then good enough to learn from)
 
 
+@dataclass(frozen=True, slots=True)
+class SpeedSolution:
+    """The part of :class:`NavSolution` a speed frame needs (:attr:`Navigator.speed_solution`)."""
+
+    t_s: float
+    initialised: bool
+    speed_mps: float  # forward speed of the wheel measurement point
+    speed_sd_mps: float
+    time_since_gnss_s: float
+    stationary: bool
+    integrity: IntegrityLevel = "ok"
+
+
 @dataclass
 class _OutageError:
     """The network's error in a GNSS outage (:meth:`Navigator._outage_error_update`): where it stands
@@ -447,14 +460,13 @@ class Navigator:
             return None
         P = self._ekf.P
         C_bn = self._C_bn
-        v_v, Hv = updates.wheel_velocity_v(st.v_n, C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
-        h0 = Hv[0]
-        sd = np.sqrt(np.maximum(np.diag(P), 0.0))
+        sd = np.sqrt(np.maximum(P.diagonal(), 0.0))
         offset, outage_err = self._learned_offset(sd)
-        speed, speed_sd = float(v_v[0]), float(math.sqrt(max(h0 @ P @ h0, 0.0)))
-        if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
-            speed = float(np.linalg.norm(st.v_n))
-            speed_sd = float(np.sqrt(max(P[3, 3] + P[4, 4] + P[5, 5], 0.0)))
+        speed, speed_sd = self._speed_and_sd()
+        c_bn = C_bn.tolist()
+        c_bv = self._C_bv.tolist()
+        # C_bn C_bv^T: the vehicle frame's attitude
+        c_vn = [[a[0] * b[0] + a[1] * b[1] + a[2] * b[2] for b in c_bv] for a in c_bn]
         return NavSolution(
             t_s=st.t_s,
             mode=self._mode,
@@ -462,8 +474,8 @@ class Navigator:
             llh=st.llh.copy(),
             v_n=st.v_n.copy(),
             C_bn=C_bn.copy(),
-            euler_rad=dcm_to_euler(C_bn),
-            vehicle_euler_rad=dcm_to_euler(C_bn @ self._C_bv.T),
+            euler_rad=_euler(c_bn),
+            vehicle_euler_rad=_euler(c_vn),
             position_sd_m=sd[0:3],
             velocity_sd_mps=sd[3:6],
             attitude_sd_rad=sd[6:9],
@@ -471,7 +483,7 @@ class Navigator:
             accel_bias_mps2=st.b_a.copy(),
             speed_mps=speed,
             speed_sd_mps=speed_sd,
-            mounting_euler_rad=dcm_to_euler(self._C_bv),
+            mounting_euler_rad=_euler(c_bv),
             mounting_sd_rad=sd[17:19].copy(),
             mounting_status=self._mounting_status(sd),
             odo_scale=self._odo_scale,
@@ -483,6 +495,34 @@ class Navigator:
             integrity=self._integrity.level if self._integrity is not None else "ok",
             outage_speed_error_mps=outage_err,
         )
+
+    @property
+    def speed_solution(self) -> SpeedSolution | None:
+        """The speed, its std and the flags of :attr:`solution`, without the rest of it (None while
+        initialising)."""
+        st = self._state
+        if st is None:
+            return None
+        speed, speed_sd = self._speed_and_sd()
+        return SpeedSolution(
+            st.t_s,
+            self._mode in (FusionMode.GNSS_AIDED, FusionMode.DEAD_RECKONING),
+            speed,
+            speed_sd,
+            st.t_s - self._t_last_gnss,
+            bool(self._stationary),
+            self._integrity.level if self._integrity is not None else "ok",
+        )
+
+    def _speed_and_sd(self) -> tuple[float, float]:
+        """The forward speed of the wheel point and its std (the ground speed while the forward axis
+        is searched)."""
+        st = self._state
+        P = self._ekf.P
+        if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
+            return float(np.linalg.norm(st.v_n)), float(np.sqrt(max(P[3, 3] + P[4, 4] + P[5, 5], 0.0)))
+        speed, h0 = updates.wheel_forward_speed(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        return speed, float(math.sqrt(max(h0 @ P @ h0, 0.0)))
 
     def speed_track(self) -> SpeedTrack | None:
         """The filter's forward speed and its track (None until aligned).
@@ -689,15 +729,20 @@ class Navigator:
         _, q = self._held()
         self._ekf.predict(float(st.llh[0]), float(st.llh[2]), st.v_n, self._C_bn, f_b, dt, q)
         new = mechanise(st, self._inc_prev, inc, to.t_s)
-        lat0, h0 = float(st.llh[0]), float(st.llh[2])
+        lat0, lon0, h0 = st.llh.tolist()
+        lat1, lon1, h1 = new.llh.tolist()
         rm, rn = radii(lat0)
-        d = new.llh - st.llh
-        self._disp = self._disp + (d[0] * (rm + h0), d[1] * (rn + h0) * math.cos(lat0), -d[2])
-        self._disp_hist.append((to.t_s, self._disp))
-        while self._disp_hist[0][0] < to.t_s - self.cfg.gnss.max_latency_s - 0.1:
-            self._disp_hist.popleft()
-        C_bn_new = np.array(_qdcm(new.q_bn.tolist()))
-        self._track_mps += self._forward_speed(new.v_n, C_bn_new) - self._forward_speed(st.v_n, self._C_bn)
+        e0, e1, e2 = self._disp.tolist()
+        self._disp = np.array((e0 + (lat1 - lat0) * (rm + h0), e1 + (lon1 - lon0) * (rn + h0) * math.cos(lat0), e2 - (h1 - h0)))
+        hist = self._disp_hist
+        hist.append((to.t_s, self._disp))
+        t_keep = to.t_s - self.cfg.gnss.max_latency_s - 0.1
+        while hist[0][0] < t_keep:
+            hist.popleft()
+        C_bn_new = _qdcm(new.q_bn.tolist())
+        fwd = self._C_bv[0].tolist()  # the vehicle's forward axis in the body frame
+        self._track_mps += _along_axis(new.v_n.tolist(), C_bn_new, fwd) - _along_axis(st.v_n.tolist(), self._C_bn.tolist(), fwd)
+        C_bn_new = np.array(C_bn_new)
         self._state = new
         self._inc_prev = inc
         self._imu_prev = to
@@ -1018,7 +1063,9 @@ class Navigator:
             self._health.count("speed_mounting_unknown")
             return
         st = self._state
-        v_v, Hv = updates.wheel_velocity_v(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        # a speed measures the forward row of the wheel point's velocity only
+        v_fwd, h_fwd = updates.wheel_forward_speed(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
+        v_v, Hv = (v_fwd,), h_fwd[None, :]
         if source == "pseudo":
             oc = self.cfg.odometer
             gnss = self._gnss_arriving()
@@ -1194,7 +1241,8 @@ class Navigator:
         streak = self._streaks.get(kind)
         if streak is None or len(streak) != len(y):
             streak = self._streaks[kind] = np.zeros(len(y), dtype=int)
-        soft = streak >= self._soft_after if self._soft_after > 0 else None
+        # components rejected soft_after times in a row may be soft-used (None: none of them)
+        soft = streak >= self._soft_after if self._soft_after > 0 and streak.max() >= self._soft_after else None
         inflate = kind in self._inflate_kinds
         if kind in self._inflate_at_once:  # validated before it came: a rejection says the filter is off
             soft, inflate = np.ones(len(y), dtype=bool), True
@@ -1214,8 +1262,8 @@ class Navigator:
             streak[~acc & ~inflated] += 1
             n_soft = int(inflated.sum())
         else:
+            streak += 1
             streak[acc] = 0
-            streak[~acc] += 1
             n_soft = 0
         self._health.record(kind, self._state.t_s, float(nis.max()), gate, len(y), n_acc, n_soft)
         if dx is not None:
@@ -1431,6 +1479,21 @@ class Navigator:
         self._disp_hist.clear()
         self._disp_hist.append((sample.t_s, self._disp))
         self._align_imu.clear()
+
+
+def _euler(C) -> Array:
+    """(roll, pitch, yaw) of a rotation matrix given as nested Python sequences (as
+    :func:`odonetd.nav.rotation.dcm_to_euler`, on floats)."""
+    return np.array((math.atan2(C[2][1], C[2][2]), math.atan2(-C[2][0], math.hypot(C[2][1], C[2][2])),
+                     math.atan2(C[1][0], C[0][0])))
+
+
+def _along_axis(v_n, C_bn, fwd_b) -> float:
+    """``v_n`` along the body axis ``fwd_b`` (``(C_bn fwd_b) . v_n``), on Python sequences."""
+    c0, c1, c2 = C_bn
+    f0, f1, f2 = fwd_b
+    return ((c0[0] * f0 + c0[1] * f1 + c0[2] * f2) * v_n[0] + (c1[0] * f0 + c1[1] * f1 + c1[2] * f2) * v_n[1]
+            + (c2[0] * f0 + c2[1] * f1 + c2[2] * f2) * v_n[2])
 
 
 def ekf_dllh(llh: Array, d_ned: Array) -> Array:
