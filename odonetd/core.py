@@ -77,7 +77,7 @@ from odonetd.health import Health
 from odonetd.io.can_output import OutFrame
 from odonetd.nav.navigator import FusionMode, Navigator, NavSolution, PersistedNavState, SpeedSolution
 from odonetd.speed.cleaning import compensate
-from odonetd.speed.pseudo_odometer import PseudoOdometer, PseudoOdoOutput
+from odonetd.speed.pseudo_odometer import PseudoOdoOutput, PseudoOdometer, SpeedPredictor
 from odonetd.speed.wheel_line import WheelLine
 from odonetd.timesync import COARSE, GOOD_STATES, SYNCED, TimeSync
 
@@ -104,10 +104,6 @@ _IMU_ERRORS = ("bad_checksum", "bad_length", "unknown_type", "bad_version", "dup
                "time_backwards", "sequence_gap")
 _UBX_ERRORS = ("bad_checksum", "bad_length", "parse_errors")
 _UBX_PARSED_CLASSES = (0x01, 0x05)  # NAV, ACK
-
-
-class SpeedPredictor(Protocol):
-    def predict(self, window: np.ndarray) -> float: ...
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,8 @@ Positions are geodetic ``(lat_rad, lon_rad, h_m)`` with ellipsoidal height.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 Array = np.ndarray
@@ -21,21 +23,31 @@ _G_EQ = 9.7803253359
 _K_SOMIGLIANA = 1.931853e-3
 
 
-def radii(lat_rad: float) -> tuple[float, float]:
-    """Meridian (R_M, north-south) and transverse (R_N, east-west) radii of curvature (Groves 2.105-2.106)."""
-    s2 = np.sin(lat_rad) ** 2
-    w = np.sqrt(1.0 - E2 * s2)
-    R_N = A_M / w
-    R_M = A_M * (1.0 - E2) / (w * w * w)
-    return R_M, R_N
+_M_GRAVITY = OMEGA_IE**2 * A_M**2 * B_M / GM  # Groves eq. 2.139's m
 
 
-def normal_gravity(lat_rad: float, h_m: float) -> float:
-    """Magnitude of normal gravity at latitude and height (Somigliana + free-air, Groves 2.134/2.139)."""
-    s2 = np.sin(lat_rad) ** 2
-    g0 = _G_EQ * (1.0 + _K_SOMIGLIANA * s2) / np.sqrt(1.0 - E2 * s2)
-    m = OMEGA_IE**2 * A_M**2 * B_M / GM
-    return g0 * (1.0 - 2.0 / A_M * (1.0 + F + m - 2.0 * F * s2) * h_m + 3.0 * h_m * h_m / (A_M * A_M))
+def _sin_sqrt(x):
+    """(sin, sqrt) for a float (math: a per-sample call costs a fraction of numpy's) or an array."""
+    return (math.sin, math.sqrt) if isinstance(x, float) else (np.sin, np.sqrt)
+
+
+def radii(lat_rad):
+    """Meridian (R_M, north-south) and transverse (R_N, east-west) radii of curvature (Groves
+    2.105-2.106); floats for a float latitude, arrays for an array."""
+    sin, sqrt = _sin_sqrt(lat_rad)
+    s = sin(lat_rad)
+    w2 = 1.0 - E2 * s * s
+    w = sqrt(w2)
+    return A_M * (1.0 - E2) / (w2 * w), A_M / w
+
+
+def normal_gravity(lat_rad, h_m):
+    """Magnitude of normal gravity at latitude and height (Somigliana + free-air, Groves 2.134/2.139);
+    a float for float arguments, an array for arrays."""
+    sin, sqrt = _sin_sqrt(lat_rad)
+    s2 = sin(lat_rad) ** 2
+    g0 = _G_EQ * (1.0 + _K_SOMIGLIANA * s2) / sqrt(1.0 - E2 * s2)
+    return g0 * (1.0 - 2.0 / A_M * (1.0 + F + _M_GRAVITY - 2.0 * F * s2) * h_m + 3.0 * h_m * h_m / (A_M * A_M))
 
 
 def gravity_n(lat_rad: float, h_m: float) -> Array:
@@ -118,6 +130,13 @@ def ned_to_llh(ned: Array, llh0: Array) -> Array:
     C = C_ne(llh0[0], llh0[1])
     out = np.array([ecef_to_llh(r0 + C @ p) for p in pts])
     return out[0] if single else out
+
+
+def ned_to_dllh(llh: Array, d_ned) -> Array:
+    """The (lat, lon, h) change of a small NED displacement ``d_ned`` at ``llh`` (Groves 2.119)."""
+    lat, h = float(llh[0]), float(llh[2])
+    R_M, R_N = radii(lat)
+    return np.array((d_ned[0] / (R_M + h), d_ned[1] / ((R_N + h) * math.cos(lat)), -d_ned[2]))
 
 
 def dr_to_dllh(lat_rad: float, h_m: float) -> Array:

@@ -31,8 +31,16 @@ import math
 import numpy as np
 
 from odonetd.nav import earth
-from odonetd.nav.ins import NavState, _qmul, _rotvec_quat, gravity, radii
-from odonetd.nav.rotation import quat_conjugate, quat_multiply, quat_to_rotvec, rotvec_to_quat
+from odonetd.nav.earth import normal_gravity, radii
+from odonetd.nav.ins import NavState
+from odonetd.nav.rotation import (
+    quat_conjugate,
+    quat_multiply,
+    quat_multiply_floats,
+    quat_to_rotvec,
+    rotvec_to_quat,
+    rotvec_to_quat_floats,
+)
 
 Array = np.ndarray
 
@@ -74,7 +82,7 @@ def dynamics_matrix(
     rmh, rnh = rm + h, rn + h
     sl, cl = math.sin(lat), math.cos(lat)
     tl = sl / cl
-    g = gravity(lat, h)
+    g = normal_gravity(lat, h)
     c = C_bn
     fn0 = c[0, 0] * f_b[0] + c[0, 1] * f_b[1] + c[0, 2] * f_b[2]
     fn1 = c[1, 0] * f_b[0] + c[1, 1] * f_b[1] + c[1, 2] * f_b[2]
@@ -331,7 +339,7 @@ def correct(state, dx: Array):
     lat, lon, h = state.llh.tolist()
     rm, rn = radii(lat)
     llh = np.array((lat - d[0] / (rm + h), lon - d[1] / ((rn + h) * math.cos(lat)), h + d[2]))
-    w, x, y, z = _qmul(_rotvec_quat(d[6], d[7], d[8]), state.q_bn.tolist())
+    w, x, y, z = quat_multiply_floats(rotvec_to_quat_floats(d[6], d[7], d[8]), state.q_bn.tolist())
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     if w < 0.0:
         n = -n

@@ -26,17 +26,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from odonetd.nav import earth
-from odonetd.nav.rotation import dcm_to_euler, quat_to_dcm
+from odonetd.nav.earth import normal_gravity, radii
+from odonetd.nav.rotation import dcm_to_euler, quat_multiply_floats, quat_to_dcm, quat_to_dcm_floats, rotvec_to_quat_floats
 
 Array = np.ndarray
 
-_A = earth.A_M
-_E2 = earth.E2
 _WIE = earth.OMEGA_IE
-_G_EQ = 9.7803253359
-_K_SOM = 1.931853e-3
-_M_GRAV = earth.OMEGA_IE**2 * earth.A_M**2 * earth.B_M / earth.GM
-_F = earth.F
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,53 +108,6 @@ class NavState:
 # --- float helpers --------------------------------------------------------------------------
 
 
-def radii(lat: float) -> tuple[float, float]:
-    """(R_M, R_N), same as :func:`odonetd.nav.earth.radii` on floats."""
-    s = math.sin(lat)
-    w2 = 1.0 - _E2 * s * s
-    w = math.sqrt(w2)
-    return _A * (1.0 - _E2) / (w2 * w), _A / w
-
-
-def gravity(lat: float, h: float) -> float:
-    """Normal gravity, same as :func:`odonetd.nav.earth.normal_gravity` on floats."""
-    s2 = math.sin(lat) ** 2
-    g0 = _G_EQ * (1.0 + _K_SOM * s2) / math.sqrt(1.0 - _E2 * s2)
-    return g0 * (1.0 - 2.0 / _A * (1.0 + _F + _M_GRAV - 2.0 * _F * s2) * h + 3.0 * h * h / (_A * _A))
-
-
-def _rotvec_quat(x: float, y: float, z: float) -> tuple[float, float, float, float]:
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-16:
-        s = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
-    else:
-        a = math.sqrt(a2)
-        s = math.sin(0.5 * a) / a
-        c = math.cos(0.5 * a)
-    return c, s * x, s * y, s * z
-
-
-def _qmul(p, q):
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return (
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    )
-
-
-def _qdcm(q):
-    w, x, y, z = q
-    return (
-        (w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
-        (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
-        (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z),
-    )
-
-
 def _rates(lat: float, h: float, vn: float, ve: float) -> tuple[float, float, float, float, float, float]:
     """(omega_ie_n, omega_en_n) as 6 floats (Groves 2.123, 5.44)."""
     rm, rn = radii(lat)
@@ -221,7 +169,7 @@ def mechanise(state: NavState, inc_prev: Increment, inc: Increment, t_s: float |
     a2 = 0.5 * (t0 * v1 - t1 * v0) + (p0 * v1 - p1 * v0 + u0 * t1 - u1 * t0) / 12.0
     fb0, fb1, fb2 = v0 + a0, v1 + a1, v2 + a2
 
-    C = _qdcm(q)
+    C = quat_to_dcm_floats(q)
     fn0 = C[0][0] * fb0 + C[0][1] * fb1 + C[0][2] * fb2
     fn1 = C[1][0] * fb0 + C[1][1] * fb1 + C[1][2] * fb2
     fn2 = C[2][0] * fb0 + C[2][1] * fb1 + C[2][2] * fb2
@@ -235,7 +183,7 @@ def mechanise(state: NavState, inc_prev: Increment, inc: Increment, t_s: float |
         dn2 = fn2 - (z0 * fn1 - z1 * fn0)
         # gravity and Coriolis: g - (2 w_ie + w_en) x v
         w0, w1, w2 = 2 * ie0 + en0, 2 * ie1 + en1, 2 * ie2 + en2
-        g = gravity(lat_, h_)
+        g = normal_gravity(lat_, h_)
         dn0 += -(w1 * vd_ - w2 * ve_) * dt
         dn1 += -(w2 * vn_ - w0 * vd_) * dt
         dn2 += (g - (w0 * ve_ - w1 * vn_)) * dt
@@ -261,12 +209,12 @@ def mechanise(state: NavState, inc_prev: Increment, inc: Increment, t_s: float |
 
     # attitude: n-frame rotation at mid-interval and coning-corrected body rotation
     ie0, ie1, ie2, en0, en1, en2 = _rates(mlat, mh, mvn, mve)
-    q_nn = _rotvec_quat(-(ie0 + en0) * dt, -(ie1 + en1) * dt, -(ie2 + en2) * dt)
+    q_nn = rotvec_to_quat_floats(-(ie0 + en0) * dt, -(ie1 + en1) * dt, -(ie2 + en2) * dt)
     c0 = t0 + (p1 * t2 - p2 * t1) / 12.0
     c1 = t1 + (p2 * t0 - p0 * t2) / 12.0
     c2 = t2 + (p0 * t1 - p1 * t0) / 12.0
-    q_bb = _rotvec_quat(c0, c1, c2)
-    w, x, y, z = _qmul(_qmul(q_nn, q), q_bb)
+    q_bb = rotvec_to_quat_floats(c0, c1, c2)
+    w, x, y, z = quat_multiply_floats(quat_multiply_floats(q_nn, q), q_bb)
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     if w < 0.0:
         n = -n

@@ -48,13 +48,13 @@ from odonetd.nav import alignment, ekf, updates
 from odonetd.nav.imu_noise import StandstillNoise
 from odonetd.nav.mount_search import ForwardAxisSearch, axes_to_dcm
 from odonetd.nav.config import NavConfig
-from odonetd.nav.earth import omega_ie_n
+from odonetd.nav.earth import ned_to_dllh, normal_gravity, omega_ie_n, radii
 from odonetd.nav.ekf import Ekf
 from odonetd.nav.health import HealthCounters, NavHealth
 from odonetd.nav.integrity import IntegrityLevel, IntegrityMonitor
 from odonetd.nav.odo_calibration import CalibrationCheck
-from odonetd.nav.ins import ImuSample, Increment, NavState, _qdcm, _rotvec_quat, gravity, increment, mechanise, radii
-from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_to_dcm
+from odonetd.nav.ins import ImuSample, Increment, NavState, increment, mechanise
+from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_to_dcm, quat_to_dcm_floats, rotvec_to_quat_floats
 
 Array = np.ndarray
 DEG = math.pi / 180.0
@@ -642,7 +642,7 @@ class Navigator:
         aligner = self._in_motion
         if aligner is None:
             return None
-        aligner.add_velocity(fix.t_s, v_gnss, gravity(fix.lat_rad, fix.h_m))
+        aligner.add_velocity(fix.t_s, v_gnss, normal_gravity(fix.lat_rad, fix.h_m))
         res = aligner.solve()
         if res is None:
             return None
@@ -739,7 +739,7 @@ class Navigator:
         t_keep = to.t_s - self.cfg.gnss.max_latency_s - 0.1
         while hist[0][0] < t_keep:
             hist.popleft()
-        C_bn_new = _qdcm(new.q_bn.tolist())
+        C_bn_new = quat_to_dcm_floats(new.q_bn.tolist())
         fwd = self._C_bv[0].tolist()  # the vehicle's forward axis in the body frame
         self._track_mps += _along_axis(new.v_n.tolist(), C_bn_new, fwd) - _along_axis(st.v_n.tolist(), self._C_bn.tolist(), fwd)
         C_bn_new = np.array(C_bn_new)
@@ -761,7 +761,7 @@ class Navigator:
         var[0:3] = (self._state.v_n ** 2 + 1.0) * dt * dt
         self._ekf.add_noise(var)
         d_ned = self._state.v_n * dt
-        self._state = self._state.replace(t_s=sample.t_s, llh=self._state.llh + ekf_dllh(self._state.llh, d_ned))
+        self._state = self._state.replace(t_s=sample.t_s, llh=self._state.llh + ned_to_dllh(self._state.llh, d_ned))
         self._disp = self._disp + d_ned  # late fixes are compared through the displacement history
         self._disp_hist.append((sample.t_s, self._disp))
         # the innovation may step across a bridged gap: that is the bridge's prediction, not a GNSS glitch
@@ -842,7 +842,7 @@ class Navigator:
         if late:
             # position at the fix time: current estimate less the mechanisation's displacement since then
             d = self._disp - self._disp_at(fix.t_s)
-            llh_hat = st.llh - ekf_dllh(st.llh, d)
+            llh_hat = st.llh - ned_to_dllh(st.llh, d)
         y, H, r = updates.gnss_position(llh_hat, self._C_bn, self._C_bv, self._lever_gnss, fix.llh, sd)
         if late:
             H[0, 3] = H[1, 4] = H[2, 5] = -age
@@ -1013,7 +1013,7 @@ class Navigator:
             T[3:6, 3:6] = R
             e.P = T @ e.P @ T.T
         l_n = C_bn @ (self._C_bv.T @ self._lever_gnss)
-        llh = fix.llh - ekf_dllh(fix.llh, l_n)
+        llh = fix.llh - ned_to_dllh(fix.llh, l_n)
         dt = st.t_s - fix.t_s  # fix at the state time normally; a late one is carried forward
         measured = fix.has_velocity
         if v_n is None:
@@ -1024,7 +1024,7 @@ class Navigator:
             # velocity from position differences: a height jump of the fixes would make the vertical
             # part meters per second wrong; keep the INS's (ZUPT-held, accelerometer-integrated) one
             v_new = np.array((v_n[0], v_n[1], st.v_n[2]), dtype=float)
-        llh = llh + ekf_dllh(llh, v_new * dt)
+        llh = llh + ned_to_dllh(llh, v_new * dt)
         self._state = st.replace(llh=llh, v_n=v_new, q_bn=dcm_to_quat(C_bn))
         self._C_bn = C_bn
         e.reset_block(ekf.POS, sd**2)
@@ -1311,12 +1311,12 @@ class Navigator:
 
     def _feedback(self, dx: Array) -> None:
         self._state = st = ekf.correct(self._state, dx)
-        self._C_bn = np.array(_qdcm(st.q_bn.tolist()))
+        self._C_bn = np.array(quat_to_dcm_floats(st.q_bn.tolist()))
         d15, d16, d17, d18 = dx[15:19].tolist()
         self._odo_scale -= d15
         self._odo_offset -= d16
         if d17 != 0.0 or d18 != 0.0:
-            self._C_bv = np.array(_qdcm(_rotvec_quat(0.0, d17, d18))) @ self._C_bv
+            self._C_bv = np.array(quat_to_dcm_floats(rotvec_to_quat_floats(0.0, d17, d18))) @ self._C_bv
 
     # --- initialisation
 
@@ -1349,7 +1349,7 @@ class Navigator:
                         moving_v = v
                     self._gnss_speed = (payload.t_s, float(np.linalg.norm(v)))
                     if aligner is not None:
-                        aligner.add_velocity(payload.t_s, v, gravity(payload.lat_rad, payload.h_m))
+                        aligner.add_velocity(payload.t_s, v, normal_gravity(payload.lat_rad, payload.h_m))
         span = buf[-1].t_s - buf[0].t_s if buf else 0.0
         if span < 0.9 * c.level_window_s or len(buf) < 5:
             return
@@ -1392,7 +1392,7 @@ class Navigator:
         pos_sd = self._fix_sd_or_default()
         # antenna to IMU: the vertical part of the lever arm is known from the tilt alone
         l_n = C_bn @ (self._C_bv.T @ self._lever_gnss)
-        llh = llh - ekf_dllh(llh, np.array((0.0, 0.0, l_n[2])))
+        llh = llh - ned_to_dllh(llh, np.array((0.0, 0.0, l_n[2])))
         pos_sd = np.sqrt(pos_sd**2 + np.array((1.0, 1.0, 0.0)) * (l_n[0] ** 2 + l_n[1] ** 2))
         self._start(sample, llh, np.zeros(3), C_bn, b_g, self._b_a0.copy(), pos_sd, c.velocity_sd_mps,
                     (c.level_sd_deg * DEG, c.level_sd_deg * DEG, 5.0 * DEG), sd_bg, FusionMode.ALIGNING)  # fmt: skip
@@ -1415,7 +1415,7 @@ class Navigator:
     def _align_in_motion(self, sample: ImuSample, f_mean: Array, v_n: Array) -> None:
         """TRIAD: mean specific force vs GNSS acceleration minus gravity; forward axis vs velocity."""
         fix = self._fixes[-1]
-        g_n = np.array((0.0, 0.0, gravity(fix.lat_rad, fix.h_m)))
+        g_n = np.array((0.0, 0.0, normal_gravity(fix.lat_rad, fix.h_m)))
         a_n = np.zeros(3)
         hist = [h for h in self._vel_hist if h[0] >= fix.t_s - self.cfg.init.level_window_s - 0.5]
         if len(hist) >= 2 and hist[-1][0] - hist[0][0] > 0.3:
@@ -1425,7 +1425,7 @@ class Navigator:
         C_bn = alignment.triad(f_mean - self._b_a0, f_n, u_b, v_n)
         l_n = C_bn @ (self._C_bv.T @ self._lever_gnss)
         dt = sample.t_s - fix.t_s
-        llh = fix.llh - ekf_dllh(fix.llh, l_n - v_n * dt)
+        llh = fix.llh - ned_to_dllh(fix.llh, l_n - v_n * dt)
         c = self.cfg.init
         lvl = 2.0 * c.level_sd_deg * DEG
         self._start(sample, llh, v_n.copy(), C_bn, self._b_g0.copy(), self._b_a0.copy(), self._fix_sd_or_default(),
@@ -1442,7 +1442,7 @@ class Navigator:
         C_bn, _ = res
         fix = self._fixes[-1]
         dt = sample.t_s - fix.t_s
-        llh = fix.llh + ekf_dllh(fix.llh, v_n * dt)  # the lever arm is not known in the n frame yet
+        llh = fix.llh + ned_to_dllh(fix.llh, v_n * dt)  # the lever arm is not known in the n frame yet
         c = self.cfg.init
         lvl = 2.0 * c.level_sd_deg * DEG
         pos_sd = np.sqrt(self._fix_sd_or_default() ** 2 + float(self._lever_gnss @ self._lever_gnss))
@@ -1494,10 +1494,3 @@ def _along_axis(v_n, C_bn, fwd_b) -> float:
     f0, f1, f2 = fwd_b
     return ((c0[0] * f0 + c0[1] * f1 + c0[2] * f2) * v_n[0] + (c1[0] * f0 + c1[1] * f1 + c1[2] * f2) * v_n[1]
             + (c2[0] * f0 + c2[1] * f1 + c2[2] * f2) * v_n[2])
-
-
-def ekf_dllh(llh: Array, d_ned: Array) -> Array:
-    """The (lat, lon, h) change of a small NED displacement at ``llh``."""
-    lat, h = float(llh[0]), float(llh[2])
-    rm, rn = radii(lat)
-    return np.array((d_ned[0] / (rm + h), d_ned[1] / ((rn + h) * math.cos(lat)), -d_ned[2]))

@@ -10,6 +10,8 @@ Conventions used throughout odonetd:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 Array = np.ndarray
@@ -150,3 +152,38 @@ def wahba(B: Array) -> Array:
 def wrap_pi(angle: Array | float) -> Array | float:
     """Wrap an angle (or array of angles) to [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def rotvec_to_quat_floats(x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """:func:`rotvec_to_quat` on three floats, a tuple out (the per-sample mechanisation: no small arrays)."""
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-16:
+        s = 0.5 - a2 / 48.0
+        c = 1.0 - a2 / 8.0
+    else:
+        a = math.sqrt(a2)
+        s = math.sin(0.5 * a) / a
+        c = math.cos(0.5 * a)
+    return c, s * x, s * y, s * z
+
+
+def quat_multiply_floats(p, q) -> tuple[float, float, float, float]:
+    """:func:`quat_multiply` (Hamilton product) on 4-sequences of floats, a tuple out."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    )
+
+
+def quat_to_dcm_floats(q) -> tuple[tuple[float, float, float], ...]:
+    """:func:`quat_to_dcm` on a 4-sequence of floats, rows as tuples."""
+    w, x, y, z = q
+    return (
+        (w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z),
+    )

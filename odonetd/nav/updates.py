@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from odonetd.nav import ekf
-from odonetd.nav.ins import radii
+from odonetd.nav.earth import radii
 
 Array = np.ndarray
 

@@ -21,10 +21,19 @@ from odonetd.sim import GnssConfig, ImuErrors, simulate
 
 
 @pytest.mark.parametrize("lat_deg,h", [(0.0, 0.0), (40.0, 1600.0), (-67.0, -30.0), (89.0, 9000.0)])
-def test_float_earth_helpers_match_earth_module(lat_deg, h):
+def test_the_earth_model_gives_floats_for_floats_and_arrays_for_arrays(lat_deg, h):
+    """One earth model for the per-sample filter (floats, math) and the simulator (arrays, numpy): the
+    same figures either way, and the textbook values at the equator and the pole (Groves 2.105-2.106)."""
     lat = math.radians(lat_deg)
-    assert ins.radii(lat) == pytest.approx(earth.radii(lat), rel=1e-14)
-    assert ins.gravity(lat, h) == pytest.approx(earth.normal_gravity(lat, h), rel=1e-14)
+    R_M, R_N = earth.radii(lat)
+    g = earth.normal_gravity(lat, h)
+    assert type(R_M) is float and type(g) is float
+    R_M_a, R_N_a = earth.radii(np.array([lat, lat]))
+    g_a = earth.normal_gravity(np.array([lat, lat]), np.array([h, h]))
+    assert R_M_a.shape == (2,) and R_M_a[0] == pytest.approx(R_M, rel=1e-14) and R_N_a[1] == pytest.approx(R_N, rel=1e-14)
+    assert g_a[0] == pytest.approx(g, rel=1e-14)
+    assert earth.radii(0.0) == pytest.approx((6335439.327, 6378137.0), abs=1e-3)
+    assert earth.normal_gravity(0.0, 0.0) == pytest.approx(9.7803253359, abs=1e-10)
 
 
 def _static_state(lat, C_bn):
