@@ -27,7 +27,12 @@ What the decoder drops, and why (each counted in ``LinkCounters``; none is retur
   ``(seq - last_seq) mod 2^32 >= 2^31``.
 - ``time_backwards``: an IMU_SAMPLE (PPS_SYNC) whose timestamp is not later than the previous
   accepted IMU_SAMPLE's (PPS_SYNC's). Its ``seq`` is still taken as received, so it does not
-  also count as a sequence gap.
+  also count as a sequence gap. When ``TIMELINE_CONFIRM`` such frames of one type come in a row
+  (no frame of that type accepted between them) with timestamps increasing among themselves,
+  the last of them is accepted and its timestamp becomes the reference (``timeline_adopted``):
+  one frame stamped far in the future costs the frames of the next few sample periods, not
+  those until the clock reaches its stamp. Judging the jump (a stall, a reset, a wrong sample)
+  is left to the receiver's time sync, which sees the stamps of every accepted frame.
 - ``garbage_bytes``: bytes that belong to no CRC-valid frame (line noise, bad frames' bytes).
 - ``truncated``: a frame still incomplete when :meth:`FrameDecoder.close` ends the stream.
 
@@ -438,6 +443,7 @@ class LinkCounters:
     time_backwards: int = 0
     sequence_gap: int = 0
     restarts: int = 0
+    timeline_adopted: int = 0  # a run of TIMELINE_CONFIRM frames behind the reference became it
     truncated: int = 0  # a frame still incomplete at close()
     garbage_bytes: int = 0
 
@@ -447,6 +453,9 @@ class LinkCounters:
 
 _DI = int(MsgType.DEVICE_INFO)
 _BOOT_ID_INDEX = 0  # raw tuple index of DEVICE_INFO.boot_id
+# Frames of one type in a row behind the reference time, increasing among themselves, whose last
+# is accepted as a new timeline (module docstring, ``time_backwards``).
+TIMELINE_CONFIRM = 3
 
 
 class FrameDecoder:
@@ -464,6 +473,7 @@ class FrameDecoder:
         self._buf = bytearray()
         self._last_seq: int | None = None
         self._last_t: dict[int, int] = {}
+        self._behind: dict[int, tuple[int, int]] = {}  # per type: (timestamp, count) of the frames behind in a row
         self._boot_id: int | None = None
 
     @property
@@ -545,6 +555,7 @@ class FrameDecoder:
             self._boot_id = raw[_BOOT_ID_INDEX]
             self._last_seq = None
             self._last_t.clear()
+            self._behind.clear()
         last = self._last_seq
         if last is not None:
             d = (seq - last) & 0xFFFFFFFF
@@ -561,8 +572,14 @@ class FrameDecoder:
             t = raw[ti]
             last_t = self._last_t.get(mtype)
             if last_t is not None and t <= last_t:
-                c.time_backwards += 1
-                return False
+                prev = self._behind.get(mtype)
+                n = prev[1] + 1 if prev is not None and t > prev[0] else 1
+                if n < TIMELINE_CONFIRM:
+                    self._behind[mtype] = (t, n)
+                    c.time_backwards += 1
+                    return False
+                c.timeline_adopted += 1
+            self._behind.pop(mtype, None)
             self._last_t[mtype] = t
         c.frames_ok += 1
         return True

@@ -396,6 +396,29 @@ def test_time_backwards_is_dropped_without_counting_a_gap():
     assert dec.counters.time_backwards == 2 and dec.counters.sequence_gap == 0
 
 
+def test_one_frame_stamped_far_ahead_costs_two_frames_not_all_until_its_time():
+    good = [imu(k, 1_000_000 + 20_000 * k) for k in range(1, 6)]
+    leap = [imu(6, 1_000_000 + 20_000 * 6 + 10_000_000)]  # 10 s ahead
+    after = [imu(k, 1_000_000 + 20_000 * k) for k in range(7, 60)]
+    dec, out = feed_all(good + leap + after)
+    # 7 and 8 are behind the leap's stamp; 9 is the third in a row, increasing: a new timeline
+    assert [m.seq for m in out] == [1, 2, 3, 4, 5, 6, *range(9, 60)]
+    c = dec.counters
+    assert (c.time_backwards, c.timeline_adopted, c.sequence_gap) == (2, 1, 0)
+
+
+def test_frames_behind_are_a_new_timeline_only_when_they_increase_in_a_row():
+    base = [imu(1, 100_000), imu(2, 10_000_000)]
+    # behind 10 s but not increasing among themselves, then an accepted frame breaks the run
+    behind = [imu(3, 200_000), imu(4, 150_000), imu(5, 220_000), imu(6, 10_020_000), imu(7, 240_000),
+              imu(8, 260_000)]
+    dec, out = feed_all(base + behind)
+    assert [m.seq for m in out] == [1, 2, 6]
+    assert (dec.counters.time_backwards, dec.counters.timeline_adopted) == (5, 0)
+    dec.feed(encode(imu(9, 280_000)))  # 7, 8, 9 increase in a row
+    assert dec.counters.timeline_adopted == 1 and dec.counters.time_backwards == 5
+
+
 def test_time_is_checked_per_message_type():
     # a PPS edge latched before the last IMU sample is sent after it: not time going backwards
     pps = PpsSync(t_pps_us=150_000, pps_count=1, seq=3)

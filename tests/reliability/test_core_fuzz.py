@@ -19,6 +19,8 @@ from pathlib import Path
 import pytest
 
 from faults.core_fuzz import GNSS_FAULTS, IMU_FAULTS, run_core_fuzz
+from firmware_protocol.imu_link import TIMELINE_CONFIRM
+from odonetd.timesync import TimeSyncConfig
 
 DRIVES = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "drives"
 DRIVE = DRIVES / "gnssimu_drive0708a"
@@ -70,10 +72,13 @@ def test_no_exception_and_the_frames_keep_coming(reports):
         assert rep.exceptions == 0, rep.first_exception
         assert rep.inputs > 14000
         for w in rep.windows:
-            if w.name != "imu: one sample in ten 3 s back":
-                assert w.speed_frames == 250, (w.name, w.speed_frames)  # 5 s at 50 Hz
-            else:
+            if w.name == "imu: one sample in ten 3 s back":
                 assert w.speed_frames >= 225, (w.name, w.speed_frames)  # the samples dropped make none
+            elif w.name == "imu: firmware time +10 s":
+                # the samples the time sync skips until the new timeline is confirmed make none
+                assert w.speed_frames >= 250 - (TimeSyncConfig().reset_confirm - 1), (w.name, w.speed_frames)
+            else:
+                assert w.speed_frames == 250, (w.name, w.speed_frames)  # 5 s at 50 Hz
 
 
 def test_every_absurd_fix_is_refused_and_counted(reports):
@@ -117,10 +122,14 @@ def test_hostile_imu_samples_are_counted(reports):
     assert all(w.counters.get("nav.restarts", 0) == 0 for w in others), [(w.name, w.counters) for w in others]
 
 
-@pytest.mark.xfail(strict=False, reason="the IMU link's decoder (firmware_protocol/imu_link.py) drops every frame "
-                   "stamped before the leap's last time until the clock passes it: fix pending there")
-def test_a_firmware_time_leap_costs_a_restart_and_the_samples_until_its_time(reports):
+def test_a_firmware_time_leap_costs_a_few_samples_not_those_until_its_time(reports):
+    """Five seconds of IMU frames stamped 10 s ahead: the link's decoder adopts the real timeline
+    again after TIMELINE_CONFIRM frames behind the leap (before: it dropped every frame until the
+    clock reached the leap's stamps, 492, and the bus speed was not back within 12 s); the time
+    sync judges both jumps."""
     _, imu = reports
     w = next(w for w in imu.windows if w.name == "imu: firmware time +10 s")
     assert w.recovery_s is not None and w.recovery_s <= 10.0, (w.recovery_s, w.counters)
-    assert w.counters.get("imu.link.time_backwards", 0) == 0, w.counters
+    assert w.counters.get("imu.link.timeline_adopted", 0) == 1, w.counters
+    assert w.counters.get("imu.link.time_backwards", 0) <= TIMELINE_CONFIRM - 1, w.counters
+    assert w.counters.get("nav.restarts", 0) <= 1, w.counters
