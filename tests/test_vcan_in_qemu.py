@@ -216,7 +216,9 @@ def test_module_load_order_puts_dependencies_first_and_names_what_is_missing() -
              "virtio_pci": {"depends": ["virtio,virtio_ring"]}, "virtio": {"depends": [""]},
              "9pnet_virtio": {"depends": ["9pnet,virtio_ring"]}, "9pnet": {"depends": [""]},
              "9p": {"depends": ["9pnet,netfs"]}, "netfs": {"depends": [""]}}
-    order = tool.module_load_order(infos, builtin={"virtio_ring"})
+    roots = ("vcan", "can_raw", "virtio_pci", "9pnet_virtio", "9p")  # the CAN and 9p part of ROOT_MODULES
+    assert set(roots) <= set(tool.ROOT_MODULES)
+    order = tool.module_load_order(infos, builtin={"virtio_ring"}, roots=roots)
     assert sorted(order) == sorted(infos)  # builtin virtio_ring is not loaded
     for mod, info in infos.items():
         for dep in filter(None, info["depends"][0].split(",")):
@@ -224,7 +226,7 @@ def test_module_load_order_puts_dependencies_first_and_names_what_is_missing() -
                 assert order.index(dep.replace("-", "_")) < order.index(mod), (dep, mod, order)
     del infos["netfs"]
     with pytest.raises(tool.PrepareError, match=r"module netfs \(needed by 9p\)"):
-        tool.module_load_order(infos, builtin={"virtio_ring"})
+        tool.module_load_order(infos, builtin={"virtio_ring"}, roots=roots)
 
 
 def test_frame_checks_crc_is_the_catalogue_crc8_and_catches_a_flipped_bit() -> None:

@@ -64,12 +64,15 @@ EXIT_NO_RESULT = 125  # the guest never wrote an exit code (panic, setup failure
 EXIT_TIMEOUT = 124  # the whole boot ran past --timeout
 EXIT_CANNOT_PREPARE = 3  # QEMU / kernel could not be installed or fetched
 
-# Modules the guest needs; their dependencies are found from each module's .modinfo.
-ROOT_MODULES = ("vcan", "can_raw", "virtio_pci", "9pnet_virtio", "9p")
-# Folders (below lib/modules/<release>/kernel/) whose modules are read from the kernel package.
+# Modules the guest needs; their dependencies are found from each module's .modinfo. The
+# virtio disk and ext4 (with the crc32c its metadata checksums and journal use, which ext4 asks
+# the crypto API for at mount: no "depends=" names it) are for tools/faults/vm_power_cut.py.
+ROOT_MODULES = ("vcan", "can_raw", "virtio_pci", "9pnet_virtio", "9p", "virtio_blk", "crc32c_generic", "ext4")
+# Paths (below lib/modules/<release>/kernel/) whose modules are read from the kernel package.
 MODULE_DIRS = (
     "drivers/net/can/", "net/can/", "drivers/virtio/", "fs/netfs/", "fs/fscache/",
-    "net/9p/", "fs/9p/", "lib/",
+    "net/9p/", "fs/9p/", "lib/", "drivers/block/virtio_blk", "fs/ext4/", "fs/jbd2/",
+    "fs/mbcache", "crypto/",
 )
 MANIFEST_FORMAT = 1
 APT_ENV = {"DEBIAN_FRONTEND": "noninteractive"}
@@ -343,7 +346,7 @@ def _fetch_kernel(apt: Apt, work: Path, out: Path) -> dict:
     log(f"unpacked {deb.name}: vmlinuz-{release} and {len(order)} modules "
         f"({', '.join(order)}) in {time.monotonic() - t0:.1f} s")
     return {"kernel_package": pkg, "kernel_deb": deb.name, "kernel_release": release,
-            "modules": order}
+            "modules": order, "builtin": sorted(_norm(m) for m in ROOT_MODULES if _norm(m) in builtin)}
 
 
 def _fetch_busybox(apt: Apt, work: Path, out: Path) -> dict:
@@ -366,6 +369,8 @@ def _cached(cache: Path) -> GuestFiles | None:
         return None
     if man.get("format") != MANIFEST_FORMAT:
         return None
+    if not {_norm(m) for m in ROOT_MODULES} <= set(man.get("modules", [])) | set(man.get("builtin", [])):
+        return None  # fetched for a smaller module set: fetch again
     g = cache / "guest"
     files = GuestFiles(vmlinuz=g / "vmlinuz",
                        modules=tuple(g / "modules" / f"{m}.ko" for m in man["modules"]),
@@ -582,14 +587,49 @@ def _tail(path: Path, lines: int) -> str:
     return "\n".join(text.splitlines()[-lines:]) or "(empty)"
 
 
-def run_in_qemu(cmd: list[str], timeout_s: float, memory_mib: int, smp: int,
-                keep: bool, refresh: bool, shares: tuple[Path, ...] = (), pvh: bool = True) -> int:
-    t_all = time.monotonic()
-    try:
-        qemu, files = prepare(refresh)
-    except PrepareError as exc:
-        log(f"ERROR: {exc}")
-        return EXIT_CANNOT_PREPARE
+@dataclass
+class GuestBoot:
+    """One prepared guest boot: QEMU's argv and the run folder (results shared over 9p)."""
+
+    argv: list[str]
+    work: Path
+    results: Path
+    console: Path
+    qemu_err: Path
+    kernel: Path
+    files: GuestFiles
+    prepare_s: float
+
+    def rc(self) -> int | None:
+        """The guest command's exit code, or None when the guest never wrote one."""
+        rc_file = self.results / "rc"
+        if rc_file.is_file() and rc_file.read_text().strip().lstrip("-").isdigit():
+            return int(rc_file.read_text())
+        return None
+
+    def describe_failure(self) -> str:
+        """The setup error, the console's and QEMU's last lines (for a boot that wrote no rc)."""
+        setup = self.results / "setup-error"
+        text = f"guest setup failed: {setup.read_text().strip()}\n" if setup.is_file() else ""
+        return (f"{text}--- guest console (last 60 lines) ---\n{_tail(self.console, 60)}\n"
+                f"--- QEMU stderr ---\n{_tail(self.qemu_err, 30)}")
+
+    def cleanup(self) -> None:
+        shutil.rmtree(self.work, ignore_errors=True)
+
+
+def prepare_boot(cmd: list[str], memory_mib: int = 2048, smp: int = 1, shares: tuple[Path, ...] = (),
+                 pvh: bool = True, refresh: bool = False, extra_args: tuple[str, ...] = (),
+                 cpu: str = "max", kernel_args: str = "", units: dict[str, str] | None = None,
+                 systemd_unit: str | None = None) -> GuestBoot:
+    """Fetch what is missing, write the initramfs and the guest's command into a new run folder
+    and return QEMU's argv (``extra_args`` appended: a disk, a monitor). Raises PrepareError.
+
+    With ``systemd_unit``, the guest's PID 1 becomes the host root's systemd started on that
+    unit (``units``: file name -> text, put in the guest's /run/systemd/system; ``cmd`` is not
+    run): a unit must write ``/run/vm-results/rc`` and power the guest off."""
+    t0 = time.monotonic()
+    qemu, files = prepare(refresh)
     kernel = files.vmlinuz
     if pvh:
         with _locked(cache_dir()):
@@ -598,46 +638,64 @@ def run_in_qemu(cmd: list[str], timeout_s: float, memory_mib: int, smp: int,
             kernel = elf
         else:
             log(f"booting the compressed vmlinuz (slower): {why}")
-    t_prep = time.monotonic() - t_all
     if not (REPO / ".venv" / "bin" / "python").exists():
         log(f"warning: no {REPO / '.venv/bin/python'}; the guest PATH falls back to the host's python")
-
     work = Path(tempfile.mkdtemp(prefix="odonetd-vcan-run-"))
     results = work / "results"
     results.mkdir()
+    initrd = work / "initramfs.cpio"
+    build_initramfs(files, initrd)
+    env_lines = "".join(f"export {k}={shlex.quote(v)}\n" for k, v in guest_env(True).items())
+    (results / "cmd.sh").write_text(
+        "# written by tools/vcan_guest.py; run by /bin/sh in the host root (chroot)\n"
+        f"{env_lines}cd {shlex.quote(str(REPO))} || exit 126\n"
+        f"exec {shlex.join(cmd)}\n")
+    share_lines = "".join(f"SHARE_{i}={shlex.quote(str(p))}\n" for i, p in enumerate(shares))
+    init_lines = ""
+    if systemd_unit is not None:
+        (results / "units").mkdir()
+        for name, text in (units or {}).items():
+            (results / "units" / name).parent.mkdir(parents=True, exist_ok=True)
+            (results / "units" / name).write_text(text)
+        init_lines = f"GUEST_INIT=systemd\nSYSTEMD_UNIT={shlex.quote(systemd_unit)}\nP9_ACCESS=any\n"
+    (results / "guest.conf").write_text(
+        f"REPO={shlex.quote(str(REPO))}\nHOST_CACHE=loose\nREPO_CACHE=none\n"
+        f"NSHARES={len(shares)}\n{share_lines}{init_lines}")
+    console = work / "console.log"
+    argv = [
+        qemu, "-machine", "q35,accel=tcg", "-cpu", cpu, "-m", str(memory_mib),
+        "-smp", str(smp), "-nographic", "-nodefaults", "-no-reboot", "-monitor", "none",
+        "-serial", f"file:{console}",
+        "-kernel", str(kernel), "-initrd", str(initrd),
+        "-append", f"console=ttyS0 panic=-1 quiet loglevel=4 rdinit=/init {kernel_args}".strip(),
+        *_virtfs(results, "results", False), *_virtfs(Path("/"), "hostroot", True),
+        *_virtfs(REPO, "repo", False),
+        *[a for i, p in enumerate(shares) for a in _virtfs(p, f"share{i}", False)],
+        *extra_args,
+    ]
+    return GuestBoot(argv, work, results, console, work / "qemu.stderr", kernel, files, time.monotonic() - t0)
+
+
+def run_in_qemu(cmd: list[str], timeout_s: float, memory_mib: int, smp: int,
+                keep: bool, refresh: bool, shares: tuple[Path, ...] = (), pvh: bool = True) -> int:
+    t_all = time.monotonic()
     try:
-        initrd = work / "initramfs.cpio"
-        build_initramfs(files, initrd)
-        env_lines = "".join(f"export {k}={shlex.quote(v)}\n" for k, v in guest_env(True).items())
-        (results / "cmd.sh").write_text(
-            "# written by tools/vcan_guest.py; run by /bin/sh in the host root (chroot)\n"
-            f"{env_lines}cd {shlex.quote(str(REPO))} || exit 126\n"
-            f"exec {shlex.join(cmd)}\n")
-        share_lines = "".join(f"SHARE_{i}={shlex.quote(str(p))}\n" for i, p in enumerate(shares))
-        (results / "guest.conf").write_text(
-            f"REPO={shlex.quote(str(REPO))}\nHOST_CACHE=loose\nREPO_CACHE=none\n"
-            f"NSHARES={len(shares)}\n{share_lines}")
-        console = work / "console.log"
-        qemu_err = work / "qemu.stderr"
-        argv = [
-            qemu, "-machine", "q35,accel=tcg", "-cpu", "max", "-m", str(memory_mib),
-            "-smp", str(smp), "-nographic", "-nodefaults", "-no-reboot", "-monitor", "none",
-            "-serial", f"file:{console}",
-            "-kernel", str(kernel), "-initrd", str(initrd),
-            "-append", "console=ttyS0 panic=-1 quiet loglevel=4 rdinit=/init",
-            *_virtfs(results, "results", False), *_virtfs(Path("/"), "hostroot", True),
-            *_virtfs(REPO, "repo", False),
-            *[a for i, p in enumerate(shares) for a in _virtfs(p, f"share{i}", False)],
-        ]
-        log(f"booting {files.kernel_release} ({'PVH vmlinux' if kernel != files.vmlinuz else 'vmlinuz'}) "
+        boot = prepare_boot(cmd, memory_mib, smp, shares, pvh, refresh)
+    except PrepareError as exc:
+        log(f"ERROR: {exc}")
+        return EXIT_CANNOT_PREPARE
+    results = boot.results
+    try:
+        log(f"booting {boot.files.kernel_release} "
+            f"({'PVH vmlinux' if boot.kernel != boot.files.vmlinuz else 'vmlinuz'}) "
             f"under QEMU TCG ({smp} vCPU, {memory_mib} MiB); "
             f"command: {shlex.join(cmd)}")
         t_boot = time.monotonic()
         out_path = results / "output"
         printed = 0
         timed_out = False
-        with open(qemu_err, "wb") as err_fh:
-            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=err_fh, stderr=err_fh)
+        with open(boot.qemu_err, "wb") as err_fh:
+            proc = subprocess.Popen(boot.argv, stdin=subprocess.DEVNULL, stdout=err_fh, stderr=err_fh)
             try:
                 while True:
                     try:
@@ -659,31 +717,26 @@ def run_in_qemu(cmd: list[str], timeout_s: float, memory_mib: int, smp: int,
                     proc.wait()
         printed = _print_new(out_path, printed)
         wall = time.monotonic() - t_boot
-        rc_file = results / "rc"
-        if rc_file.is_file() and rc_file.read_text().strip().lstrip("-").isdigit():
-            rc = int(rc_file.read_text())
+        rc = boot.rc()
+        if rc is not None:
             timing = ""
             with contextlib.suppress(OSError, ValueError):
                 t_start = float((results / "t_start").read_text())
                 t_end = float((results / "t_end").read_text())
                 timing = f" (guest uptime at command start {t_start:.1f} s, command {t_end - t_start:.1f} s)"
             log(f"guest command exited with {rc}{timing}; QEMU wall {wall:.1f} s, prepare "
-                f"{t_prep:.1f} s, total {time.monotonic() - t_all:.1f} s")
+                f"{boot.prepare_s:.1f} s, total {time.monotonic() - t_all:.1f} s")
             return rc
         why = (f"timed out after {timeout_s:.0f} s" if timed_out
                else f"QEMU exited with {proc.returncode} after {wall:.1f} s")
-        setup = results / "setup-error"
         log(f"ERROR: the guest never wrote a result ({why}).")
-        if setup.is_file():
-            log(f"guest setup failed: {setup.read_text().strip()}")
-        log(f"--- guest console (last 60 lines) ---\n{_tail(console, 60)}")
-        log(f"--- QEMU stderr ---\n{_tail(qemu_err, 30)}")
+        log(boot.describe_failure())
         return EXIT_TIMEOUT if timed_out else EXIT_NO_RESULT
     finally:
         if keep:
-            log(f"kept run folder {work}")
+            log(f"kept run folder {boot.work}")
         else:
-            shutil.rmtree(work, ignore_errors=True)
+            boot.cleanup()
 
 
 def _print_new(path: Path, printed: int) -> int:

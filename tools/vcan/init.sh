@@ -10,6 +10,8 @@
 # 4. chroot into the host root and run /results/cmd.sh (written by the host) with its output in
 #    /results/output, then write its exit code to /results/rc and power off.
 # The host reads /results/rc: QEMU itself exits 0 whatever happened here.
+# With GUEST_INIT=systemd in guest.conf, step 4 is instead: switch_root into the host root with
+# its systemd as PID 1 (see below).
 
 export PATH=/bin
 /bin/busybox mkdir -p /proc /sys /dev /results /host /tmp
@@ -39,6 +41,10 @@ mount -t 9p -o "$P9,cache=none" results /results || fail "mount 9p share 'result
 results_ok=1
 [ -r /results/guest.conf ] || fail "/results/guest.conf missing"
 . /results/guest.conf   # sets REPO (absolute host path of the repository)
+# P9_ACCESS=any (systemd mode): one attach for all users, so that a unit's own user (and its
+# user namespace) reads the host root and the repository as root does; the kernel still checks
+# the files' modes
+[ -n "${P9_ACCESS:-}" ] && P9="$P9,access=$P9_ACCESS"
 
 mount -t 9p -o "$P9,ro,cache=$HOST_CACHE" hostroot /host || fail "mount 9p share 'hostroot' (host /, read-only)"
 mount -t proc proc /host/proc || fail "mount /proc in the host root"
@@ -70,6 +76,29 @@ else
 fi
 ip link set vcan0 up || fail "ip link set vcan0 up"
 [ -e /sys/class/net/vcan0 ] || fail "vcan0 missing after creation"
+
+if [ "${GUEST_INIT:-sh}" = systemd ]; then
+    # PID 1 becomes the host root's own systemd (switch_root), started on the unit the host
+    # named, with the units the host wrote into the results share (they go to the runtime unit
+    # folder /run/systemd/system). /var is a tmpfs (the host root is read-only; systemd and the
+    # units' StateDirectory= and LogsDirectory= need it writable), so are /tmp (PrivateTmp=) and
+    # /etc (a copy of the host's). The results share moves to /run/vm-results; the unit's
+    # command writes its own rc there and powers the guest off.
+    mount -t tmpfs -o mode=0755 tmpfs /host/var || fail "mount tmpfs on /var in the host root"
+    mount -t tmpfs -o mode=1777 tmpfs /host/tmp || fail "mount tmpfs on /tmp in the host root"
+    # /etc: a writable copy (ConfigurationDirectory=, systemd-sysusers), over the host's
+    mkdir -p /etc-rw && mount -t tmpfs -o mode=0755 tmpfs /etc-rw && cp -a /host/etc/. /etc-rw/ \
+        && mount -o bind /etc-rw /host/etc || fail "a writable copy of /etc over the host root's"
+    mkdir -p /host/var/tmp /host/var/lib /host/var/log /host/var/cache && chmod 1777 /host/var/tmp
+    ln -s /run /host/var/run && ln -s /run/lock /host/var/lock
+    mkdir -p /host/run/systemd/system /host/run/vm-results
+    cp -r /results/units/. /host/run/systemd/system/ || fail "copy the units into /run/systemd/system"
+    cut -d' ' -f1 /proc/uptime > /results/t_start
+    mount -o move /results /host/run/vm-results || fail "move the results share to /run/vm-results"
+    say "switching root to the host's systemd (unit $SYSTEMD_UNIT)"
+    exec switch_root /host /lib/systemd/systemd --unit="$SYSTEMD_UNIT"
+    fail "switch_root to /lib/systemd/systemd"
+fi
 
 cp /results/cmd.sh /host/run/vcan-cmd.sh || fail "copy cmd.sh into the guest's /run"
 cut -d' ' -f1 /proc/uptime > /results/t_start
