@@ -16,7 +16,10 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   cannot be handed to the output does not drop the others, a recorder that raises does not keep
   the chunk from the core;
 - every ``health.metrics_period_s`` the metrics file; every ``recorder.flush_period_s`` the
-  recorder's write + fsync (in a worker thread); every ``persistence.save_period_s`` the state file
+  recorder's write + fsync, by a thread of its own with its own timer, so that a loop busy with
+  a long chunk does not hold back the recording of what was read before it (a flush scheduled by
+  the loop waits for the loop twice: for its timer and for the worker's result); every
+  ``persistence.save_period_s`` the state file
   (taken on the loop, written and fsync'ed in a worker thread, so a slow disk never delays a frame);
   with ``speed.label_store.enabled``, every second the label store's full chunks (compensated
   samples + the filter's GNSS-aided speed, for ``tools/odonet_finetune.py``), in a worker thread;
@@ -56,6 +59,7 @@ import dataclasses
 import logging
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -94,6 +98,29 @@ def make_can_output(cfg: Config, health: Health) -> CanOutput:
         backend = PythonCanBackend(o.interface, o.channel)
     return CanOutput(backend, health=health, queue_max=o.queue_max, max_age_s=o.max_age_s,
                      retry_period_s=o.retry_period_s, reopen_period_s=o.reopen_period_s)
+
+
+class _Flusher:
+    """Calls ``recorder.flush`` every ``period_s`` from its own thread until :meth:`stop`."""
+
+    def __init__(self, recorder: Recorder, period_s: float, on_error) -> None:
+        self.recorder, self.period_s, self.on_error = recorder, float(period_s), on_error
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder-flush", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            try:
+                self.recorder.flush()
+            except Exception as exc:  # counted on the loop (periodic.exceptions); the next period tries again
+                self.on_error(exc)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 class Daemon:
@@ -416,8 +443,12 @@ class Daemon:
         tasks.append(asyncio.ensure_future(self._ticker()))
         tasks.append(asyncio.ensure_future(self._every(cfg.health.metrics_period_s, self.write_metrics)))
         tasks.append(asyncio.ensure_future(self._every(cfg.persistence.save_period_s, self.save_state_async)))
+        flusher = None
         if self.recorder is not None:
-            tasks.append(asyncio.ensure_future(self._every(cfg.recorder.flush_period_s, self.recorder.flush, thread=True)))
+            flusher = _Flusher(self.recorder, cfg.recorder.flush_period_s,
+                               lambda exc: loop.call_soon_threadsafe(
+                                   self._loop_error, "periodic", "periodic task flush", exc))
+            flusher.start()
         if self.labels is not None:
             tasks.append(asyncio.ensure_future(self._every(1.0, self.labels.write_pending, thread=True)))
         ready_task = asyncio.ensure_future(self._announce_ready())
@@ -433,6 +464,8 @@ class Daemon:
         self.output.flush(timeout_s=0.5)
         self.output.close()
         await self.save_state_async()
+        if flusher is not None:
+            await asyncio.to_thread(flusher.stop)
         if self.recorder is not None:
             await asyncio.to_thread(self.recorder.close)
         if self.labels is not None:

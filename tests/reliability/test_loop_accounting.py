@@ -281,3 +281,55 @@ def test_state_saves_do_not_stall_the_loop(box_factory, base_drive, monkeypatch)
     assert threads and all(name != threading.main_thread().name for name in threads), threads
     assert max(gaps) < 0.25, max(gaps)
     assert load_state(b.cfg.persistence.state_file).state
+
+
+def test_the_recorder_flushes_while_the_loop_is_busy_with_a_long_chunk(box_factory, base_drive):
+    """A chunk whose processing keeps the loop busy for 2 s: its bytes (recorded as the chunk is
+    read, before the core) are written and fsync'ed by the recorder's own flush thread within
+    ``flush_period_s`` (0.5 s) + 0.3 s, while the loop is still busy. (Before, the flush was a
+    task of the loop, so nothing was written until the chunk was done: a power cut during a
+    long chunk lost more than the flush period.)"""
+    records = base_drive[2]
+    b = box_factory()
+    d = b.daemon
+    chunk, seqs = _imu_chunk(records, 8.0, 40)
+    samples: list[tuple[float, int]] = []
+    stop = threading.Event()
+
+    def sample() -> None:
+        while not stop.is_set():
+            samples.append((time.monotonic(), d.recorder.bytes_written))
+            time.sleep(0.02)
+
+    async def main():
+        task = asyncio.ensure_future(d.run())
+        await asyncio.wait_for(d.ready.wait(), 30)
+        await asyncio.sleep(1.2)  # the start note flushed
+        real = d.core.feed_imu_sample
+
+        def slow(msg, t):
+            time.sleep(2.0 / len(seqs))
+            return real(msg, t)
+
+        d.core.feed_imu_sample = slow
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        await asyncio.sleep(0.1)
+        t0 = time.monotonic()
+        d._on_data("imu", chunk, t0)  # on the loop: it is busy until the chunk is processed
+        t1 = time.monotonic()
+        d.core.feed_imu_sample = real
+        await asyncio.sleep(0.1)
+        stop.set()
+        sampler.join()
+        d.stop()
+        await task
+        return t0, t1
+
+    t0, t1 = asyncio.run(main())
+    before = max(n for t, n in samples if t < t0)
+    done = next((t for t, n in samples if n >= before + len(chunk)), None)
+    print(f"\nloop busy {t1 - t0:.2f} s; the chunk's {len(chunk)} bytes written "
+          f"{'never' if done is None else f'{done - t0:.2f} s'} after it was read")
+    assert t1 - t0 >= 1.8
+    assert done is not None and done - t0 <= 0.5 + 0.3 and done < t1, (done and done - t0, t1 - t0)
