@@ -82,6 +82,7 @@ class Cut:
     lost_s: float = 0.0  # age at the cut of the oldest byte the daemon had read but not recorded (both inputs)
     lost_written_s: float = 0.0  # the same for the oldest byte written to the port (includes the read lag)
     unread_max: int = 0  # most bytes of one port the daemon had not read yet, over the feeder's writes
+    lost_by_source: dict = field(default_factory=dict)  # lost_s per input (its resolution: that port's write interval)
     recorded_to_s: float = 0.0  # the cut's time minus the last record's receive time
     max_lag_s: float = 0.0  # largest receive time minus write time over the recorded records
     records: int = 0
@@ -283,9 +284,11 @@ def judge_cut(cut: Cut, feed_dir: Path, readout_dir: Path, known_files: set[str]
         # first counted as read at a write was read after the write before it (the older time
         # is taken: the age is overestimated by at most one write interval)
         prev_t = None
+        cut.lost_by_source[name] = 0.0
         for t, _s, total, unread in (x for x in log if x[1] == sid):
             if total - unread > len(rec):
-                lost = max(lost, t_cut - (prev_t if prev_t is not None else t))
+                cut.lost_by_source[name] = t_cut - (prev_t if prev_t is not None else t)
+                lost = max(lost, cut.lost_by_source[name])
                 break
             prev_t = t
         i = 0
