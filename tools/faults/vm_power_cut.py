@@ -278,16 +278,17 @@ def judge_cut(cut: Cut, feed_dir: Path, readout_dir: Path, known_files: set[str]
             continue
         writes = [(t, total) for t, s, total, _u in log if s == sid]
         first_missing = next((t for t, total in writes if total > len(rec)), None)
-        if first_missing is not None:
-            lost_written = max(lost_written, t_cut - first_missing)
+        written_age = 0.0 if first_missing is None else t_cut - first_missing
+        lost_written = max(lost_written, written_age)
         # read by the daemon: written minus its port's unread bytes, known at each write; a byte
         # first counted as read at a write was read after the write before it (the older time
-        # is taken: the age is overestimated by at most one write interval)
+        # is taken: the age is overestimated by at most one write interval) and after it was
+        # written (so never older than written_age)
         prev_t = None
         cut.lost_by_source[name] = 0.0
         for t, _s, total, unread in (x for x in log if x[1] == sid):
             if total - unread > len(rec):
-                cut.lost_by_source[name] = t_cut - (prev_t if prev_t is not None else t)
+                cut.lost_by_source[name] = min(written_age, t_cut - (prev_t if prev_t is not None else t))
                 lost = max(lost, cut.lost_by_source[name])
                 break
             prev_t = t
@@ -308,6 +309,45 @@ def judge_cut(cut: Cut, feed_dir: Path, readout_dir: Path, known_files: set[str]
             cut.failures.append(f"state file refused: {why}")
     else:
         cut.state = "absent"
+
+
+def judge_readout(cut: Cut, feed_dir: Path, next_dir: Path, known_files: set[str], records,
+                  loss_bound_s: float) -> None:
+    """Judge ``cut`` (fed in ``feed_dir``) from the next boot's folder: its mount, e2fsck,
+    readout and its daemon's view of the saved state."""
+    mount_info = json.loads((next_dir / "mount.json").read_text())
+    fsck = json.loads((next_dir / "fsck.json").read_text())
+    cut.fsck_rc = fsck["rc"]
+    if fsck["rc"] != 0:
+        cut.failures.append(f"e2fsck -fn after the journal replay: exit {fsck['rc']}: {fsck['output'][-600:]}")
+    cut.journal_recovered = any("recovery complete" in ln for ln in mount_info["kernel"])
+    judge_cut(cut, feed_dir, next_dir / "readout", known_files, records, loss_bound_s)
+    metrics = json.loads((next_dir / "metrics.json").read_text()) if (next_dir / "metrics.json").is_file() else None
+    if metrics is not None:
+        refused = metrics.get("counters", {}).get("persist.load_refused", 0) > 0
+        cut.state_refused_by_daemon = refused
+        if refused:
+            cut.failures.append("the next daemon refused the saved state")
+
+
+def rejudge(workdir: Path, result_json: Path) -> VmCutResult:
+    """Judge again, with this code, the cuts of a run kept in ``workdir`` (``--workdir``) whose
+    result is ``result_json`` (``--json``): the boots' folders hold all the evidence."""
+    from faults.vm_power_cut_guest import read_records
+
+    old = json.loads(Path(result_json).read_text())
+    share = Path(workdir) / "share"
+    records = read_records(share / "records.bin")
+    res = VmCutResult(**{k: old[k] for k in ("cache_mode", "flush_period_s", "save_period_s", "loss_bound_s",
+                                              "kernel", "boots", "wall_s", "final_fsck_rc", "failures")})
+    for c in old["cuts"]:
+        b = c["index"]
+        feed_dir = share / f"boot-{b:02d}"
+        known = {n for n, _size in json.loads((feed_dir / "fsck.json").read_text())["rec_files"]}
+        cut = Cut(b, c["run_s"], c["start_record"], boot_to_feed_s=c["boot_to_feed_s"])
+        judge_readout(cut, feed_dir, share / f"boot-{b + 1:02d}", known, records, res.loss_bound_s)
+        res.cuts.append(cut)
+    return res
 
 
 def _boot(cmd: list[str], share: Path, image: Path, cache_mode: str, memory_mib: int, smp: int):
@@ -387,18 +427,7 @@ def run_vm_power_cuts(workdir: Path, cuts: int, *, seed: int = 1, run_s: tuple[f
                 raise VmCutError(f"boot {b}: the image was not mounted and read out "
                                  f"(mount {mount_info}, guest rc {boot.rc()}):\n{boot.describe_failure()}")
             if pending is not None:  # the readout of the previous cut
-                pending.fsck_rc = fsck["rc"]
-                if fsck["rc"] != 0:
-                    pending.failures.append(f"e2fsck -fn after the journal replay: exit {fsck['rc']}: "
-                                            f"{fsck['output'][-600:]}")
-                pending.journal_recovered = any("recovery complete" in ln for ln in mount_info["kernel"])
-                judge_cut(pending, share / f"boot-{b - 1:02d}", out / "readout", known, records, res.loss_bound_s)
-                metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else None
-                if metrics is not None:
-                    refused = metrics.get("counters", {}).get("persist.load_refused", 0) > 0
-                    pending.state_refused_by_daemon = refused
-                    if refused:
-                        pending.failures.append("the next daemon refused the saved state")
+                judge_readout(pending, share / f"boot-{b - 1:02d}", out, known, records, res.loss_bound_s)
                 res.cuts.append(pending)
                 log(f"cut {pending.index + 1}/{cuts}: ran {pending.fed_s:.2f} s, lost {pending.lost_s:.3f} s, "
                     f"recorded to {pending.recorded_to_s:.3f} s before the cut, state {pending.state}, "
@@ -435,11 +464,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--smp", type=int, default=2, help="guest vCPUs")
     ap.add_argument("--workdir", type=Path, help="keep the image and the readouts here")
     ap.add_argument("--json", type=Path, help="write the result here")
+    ap.add_argument("--rejudge", type=Path, metavar="RESULT_JSON",
+                    help="judge again the run kept in --workdir whose result is RESULT_JSON (no boot)")
     args = ap.parse_args(argv)
     work = args.workdir or Path(tempfile.mkdtemp(prefix="odonetd-vm-cut-"))
     try:
-        res = run_vm_power_cuts(work, args.cuts, seed=args.seed, run_s=(args.run_min, args.run_max),
-                                flush_period_s=args.flush_period, speed=args.speed, smp=args.smp)
+        if args.rejudge:
+            res = rejudge(work, args.rejudge)
+        else:
+            res = run_vm_power_cuts(work, args.cuts, seed=args.seed, run_s=(args.run_min, args.run_max),
+                                    flush_period_s=args.flush_period, speed=args.speed, smp=args.smp)
     except (VmCutError, vcan_guest.PrepareError) as exc:
         print(f"vm_power_cut: ERROR: {exc}", file=sys.stderr)
         return 2
