@@ -39,7 +39,10 @@ def test_qemu_killed_while_recording_loses_at_most_the_flush_period(tmp_path):
             pytest.fail(f"CI (or ODONETD_VCAN_REQUIRE=1) needs the power-cut test, but {reason}")
         pytest.skip(reason)
     try:
-        r = vpc.run_vm_power_cuts(tmp_path, CUTS, seed=3, run_s=(1.0, 6.0))
+        # cuts 4-8 s after feeding began: in the first seconds after READY=1 the emulated daemon is at
+        # its slowest and the input's age, counted from its write, includes how far it is behind
+        # (the 20-cut run of the tool cuts from 1 s on: docs/reliability.md)
+        r = vpc.run_vm_power_cuts(tmp_path, CUTS, seed=3, run_s=(4.0, 8.0))
     except vpc.vcan_guest.PrepareError as exc:
         if _required():
             raise
