@@ -154,7 +154,7 @@ class OdometerConfig:
         0.3, lo=1e-3, hi=10.0, unit="m/s", doc="steady-state std of that outage error (see outage_error_tau_s)"
     )
     outage_error_from_recent: bool = param(
-        True,
+        False,
         doc="the outage error's std is at least the RMS of the network's error against the GNSS-aided speed "
         "measured before the outage (odonetd/nav/odo_calibration.py, over calibration_check_window_s; counted "
         "pseudo_odo_outage_sd_raised): a network that has been off by metres per second on this drive is "
@@ -164,10 +164,11 @@ class OdometerConfig:
     outage_refuse_above_mps: float = param(
         1.0, lo=0.0, hi=10.0, unit="m/s",
         doc="without a usable fix, the pseudo-odometer is not used at all (counted "
-        "pseudo_odo_refused_in_outage; NHC and the wheel line stay) while the RMS of the network's error "
-        "against the GNSS-aided speed measured before the outage is above this: a network whose error on "
-        "this car is a bias of metres per second would pull the position further than NHC alone lets it drift "
-        "(0: never refused)",
+        "pseudo_odo_refused_in_outage; NHC and the wheel line stay) while the mean of the network's error "
+        "against the GNSS-aided speed measured before the outage (its bias on this drive, over "
+        "calibration_check_window_s; none where the learned calibration is applied) is larger than this: "
+        "an outage integrates a bias of metres per second into position, further than NHC alone lets it "
+        "drift, while a zero-mean error of the same size averages out (0: never refused)",
     )
     calibration_check_lag_s: float = param(
         30.0, lo=1.0, hi=3600.0, unit="s",

@@ -1116,7 +1116,8 @@ class Navigator:
             applied = self._calibration_applied()
             sd = oc.outage_error_sd_mps
             recent = self._calib_check.rms_error_mps(applied)
-            refused = oc.outage_refuse_above_mps > 0.0 and recent is not None and recent > oc.outage_refuse_above_mps
+            bias = None if applied else self._calib_check.mean_error_mps()  # applied: the calibration removes it
+            refused = oc.outage_refuse_above_mps > 0.0 and bias is not None and abs(bias) > oc.outage_refuse_above_mps
             if oc.outage_error_from_recent and recent is not None and recent > sd:
                 sd = recent
                 self._health.count("pseudo_odo_outage_sd_raised")

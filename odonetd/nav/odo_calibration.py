@@ -40,6 +40,7 @@ class CalibrationCheck:
     ms_cal: float = 0.0  # EW mean square of (v_hat with the lagged calibration - v_fwd)
     compared_s: float = 0.0
     ms_now: float = 0.0  # EW mean square of (speed - v_fwd) without the lag (the error as it stands)
+    mean_now: float = 0.0  # EW mean of (speed - v_fwd): the network's bias on this drive
     measured_s: float = 0.0
     _hist: deque = field(default_factory=deque)  # (t_s, scale, offset), one per second
     _t_last: float = -math.inf
@@ -57,6 +58,7 @@ class CalibrationCheck:
             a = dt / self.window_s if self.measured_s >= self.window_s else dt / max(self.measured_s + dt, dt)
             e = speed_mps - v_fwd_mps
             self.ms_now += a * (e * e - self.ms_now)
+            self.mean_now += a * (e - self.mean_now)
             self.measured_s += dt
         t_h, s_lag, o_lag = h[0]
         if t_h > t_s - self.lag_s or not (0.0 < dt <= 1.0) or 1.0 + s_lag <= 0.0:
@@ -75,6 +77,11 @@ class CalibrationCheck:
         if calibrated:
             return math.sqrt(max(self.ms_cal, 0.0)) if self.compared_s >= self.min_compared_s else None
         return math.sqrt(max(self.ms_now, 0.0)) if self.measured_s >= self.min_compared_s else None
+
+    def mean_error_mps(self) -> float | None:
+        """Mean of the network's error against the GNSS-aided speed over the last ``window_s`` (its bias
+        on this drive: what an outage integrates into position), once ``min_compared_s`` are in."""
+        return self.mean_now if self.measured_s >= self.min_compared_s else None
 
     def use_calibration(self) -> bool:
         """Apply the scale/offset in an outage: it predicted clearly better than the speed as it is."""

@@ -181,10 +181,10 @@ def test_the_navigators_measurement_is_the_filtered_speed_at_its_own_instant():
 
 
 def test_a_network_far_off_before_the_outage_is_refused_in_it(sim):
-    """A network 2.5 m/s off while GNSS is good (measured against the GNSS-aided speed): with
-    outage_refuse_above_mps it is not used in the outage (counted), and the outage speed is what NHC
-    alone gives; taken as the outage error model says, it pulls the speed; with its std raised to the
-    measured RMS (outage_error_from_recent) it pulls less."""
+    """A network 2.5 m/s low while GNSS is good (its mean error against the GNSS-aided speed): with
+    outage_refuse_above_mps (the default, 1 m/s) it is not used in the outage (counted), and the
+    outage speed is what NHC alone gives; taken as the outage error model says, it pulls the speed;
+    with its std raised to the measured RMS (outage_error_from_recent) it pulls less."""
     navs: list = []
     used = _run(sim, "never", "biased", outage_error_tau_s=5.0, outage_error_from_recent=False, outage_refuse_above_mps=0.0)[0]
     raised = _run(sim, "never", "biased", outage_error_tau_s=5.0, outage_error_from_recent=True, outage_refuse_above_mps=0.0,
