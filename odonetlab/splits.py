@@ -109,3 +109,29 @@ def load_splits(path: Path = SPLITS_FILE) -> Splits:
                 if b0 >= a1:
                     raise SplitError(f"{path}: drive {drive}: the parts {list(spans)} overlap")
     return Splits(tuple(entries), hashlib.sha256(raw_bytes).hexdigest(), path)
+
+
+def select_split(drives: list, role: str | None, command: str) -> tuple[list, dict[str, tuple[float, float]], list[str]]:
+    """(the drives of ``role`` in odonetlab/splits.yaml, drive -> scored span for a part of a drive,
+    notes on what was left out). ``role`` None: every drive, whole."""
+    if role is None:
+        return drives, {}, []
+    splits = load_splits()
+    entries = {e.drive: e for e in splits.role(role)}
+    chosen, spans, notes = [], {}, []
+    for d in drives:
+        e = entries.get(d.name)
+        if e is None:
+            continue
+        if not e.whole:
+            if command == "outages":
+                notes.append(f"{d.name}: only a part of it is in the {role} split, and outages need the whole drive: left out")
+                continue
+            spans[d.name] = e.time_range(float(d.imu.t_s[-1]))
+        chosen.append(d)
+    missing = sorted(set(entries) - {d.name for d in drives})
+    if missing:
+        notes.append(f"{role} drives not among the folders given: {', '.join(missing)}")
+    if not chosen:
+        raise SplitError(f"no drive of the {role} split among the folders given ({splits.path})")
+    return chosen, spans, notes

@@ -46,32 +46,24 @@ def test_a_bad_splits_file_is_refused_with_the_entry_named(tmp_path):
         load_splits(p)
 
 
-def _evaluate_tool():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("evaluate_tool", REPO / "tools" / "evaluate.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_evaluate_split_selects_the_role_and_scores_a_part_within_it():
     from types import SimpleNamespace
 
     import numpy as np
 
-    ev = _evaluate_tool()
+    from odonetlab.splits import select_split
+
     drives = [SimpleNamespace(name=n, imu=SimpleNamespace(t_s=np.array([0.0, 262.0])))
               for n in ("wid_trial02", "wid_trial07", "gnssimu_drive0708a", "kitti_0926_0093")]  # fmt: skip
-    chosen, spans, notes = ev.select_split(drives, "test", "speed")
+    chosen, spans, notes = select_split(drives, "test", "speed")
     assert [d.name for d in chosen] == ["wid_trial07", "gnssimu_drive0708a", "kitti_0926_0093"]
     assert spans == {"gnssimu_drive0708a": (172.0, 262.0)}  # its last 90 s
     assert any("not among the folders given" in n for n in notes)
-    chosen, spans, notes = ev.select_split(drives, "test", "outages")
+    chosen, spans, notes = select_split(drives, "test", "outages")
     assert "gnssimu_drive0708a" not in [d.name for d in chosen] and any("outages need the whole drive" in n for n in notes)
-    assert ev.select_split(drives, None, "speed")[0] == drives
-    with pytest.raises(ev.DriveError, match="no drive of the validation split"):
-        ev.select_split(drives[:1], "validation", "speed")
+    assert select_split(drives, None, "speed")[0] == drives
+    with pytest.raises(SplitError, match="no drive of the validation split"):
+        select_split(drives[:1], "validation", "speed")
 
 
 def test_a_part_of_a_drive_is_scored_within_its_span_only():

@@ -45,6 +45,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 from odonetd.data.drive import Drive, DriveError, find_drives, load_drive
+from odonetlab.splits import SplitError, select_split
 
 DEFAULT_MODEL = Path("models/odonet.onnx")
 
@@ -106,34 +107,6 @@ def load_drives(paths: list[str]) -> list[Drive]:
     if dup:
         raise DriveError(f"drive name(s) given twice: {', '.join(dup)}")
     return drives
-
-
-def select_split(drives: list[Drive], role: str | None, command: str) -> tuple[list[Drive], dict[str, tuple[float, float]], list[str]]:
-    """(the drives of ``role`` in odonetlab/splits.yaml, drive -> scored span for a part of a drive,
-    notes on what was left out). ``role`` None: every drive, whole."""
-    if role is None:
-        return drives, {}, []
-    from odonetlab.splits import load_splits
-
-    splits = load_splits()
-    entries = {e.drive: e for e in splits.role(role)}
-    chosen, spans, notes = [], {}, []
-    for d in drives:
-        e = entries.get(d.name)
-        if e is None:
-            continue
-        if not e.whole:
-            if command == "outages":
-                notes.append(f"{d.name}: only a part of it is in the {role} split, and outages need the whole drive: left out")
-                continue
-            spans[d.name] = e.time_range(float(d.imu.t_s[-1]))
-        chosen.append(d)
-    missing = sorted(set(entries) - {d.name for d in drives})
-    if missing:
-        notes.append(f"{role} drives not among the folders given: {', '.join(missing)}")
-    if not chosen:
-        raise DriveError(f"no drive of the {role} split among the folders given ({splits.path})")
-    return chosen, spans, notes
 
 
 def _overrides(args: argparse.Namespace) -> dict | None:
@@ -329,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.exit(2, f"evaluate.py outages: {_one_line(exc)}\n")
     try:
         drives, args.score_within, notes = select_split(load_drives(args.drives), args.split, args.command)
-    except DriveError as exc:
+    except (DriveError, SplitError) as exc:
         print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
         return 2
     for note in notes:
