@@ -12,6 +12,7 @@ number the vehicle gets.
   card, and the post-filters the studies compare with the shipped one (needs the ``train`` extra);
 - :mod:`odonetlab.speed.dataset`: drives cleaned into 50 Hz windows with speed labels;
   :mod:`odonetlab.speed.metrics`: speed and zero-velocity scores;
+- :mod:`odonetlab.faults`: the fault-injection harnesses of the reliability tests;
 - :mod:`odonetlab.nav.mounting`: the IMU mounting estimated offline from a whole drive;
   :mod:`odonetlab.nav.replay`: a drive's configuration (lever arms, offline mounting) for the
   navigator studies.

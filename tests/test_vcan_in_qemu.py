@@ -40,7 +40,6 @@ one CRC of the daemon's frames.
 from __future__ import annotations
 
 import gzip
-import importlib.util
 import json
 import lzma
 import os
@@ -65,12 +64,9 @@ import frame_checks as fc  # noqa: E402
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("vcan_guest", TOOL)
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    sys.modules.setdefault("vcan_guest", mod)  # dataclasses look their module up there
-    spec.loader.exec_module(mod)
-    return mod
+    from odonetlab.faults import vcan_guest
+
+    return vcan_guest
 
 
 def _python() -> str:

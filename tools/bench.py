@@ -52,8 +52,7 @@ from odonetd.core import ProcessingCore, load_model  # noqa: E402
 from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG, ensure_demo_drive  # noqa: E402
 from odonetd.recorder import read_recording  # noqa: E402
 
-sys.path.insert(0, str(REPO / "tools"))
-from faults.pty_feed import FEEDER, make_pty, write_schedule  # noqa: E402
+from odonetlab.faults.pty_feed import FEEDER, make_pty, write_schedule  # noqa: E402
 
 
 def cfg_mapping(onnx: Path, card: Path) -> dict:

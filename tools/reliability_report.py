@@ -32,9 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TOOLS = Path(__file__).resolve().parent
-REPO = TOOLS.parent
-sys.path.insert(0, str(TOOLS))
+REPO = Path(__file__).resolve().parents[1]
 
 SOAK_JSON = REPO / "build" / "reliability" / "soak.json"
 
@@ -44,7 +42,7 @@ def _s(x, fmt="{:.1f} s", none="-"):
 
 
 def serial_rows(work, model, records, log):
-    from faults.serial_scenario import run_session
+    from odonetlab.faults.serial_scenario import run_session
 
     s = run_session(work / "serial", model, records, log=log)
     rows = []
@@ -69,7 +67,7 @@ def serial_rows(work, model, records, log):
 
 
 def can_rows(work, model, records, log):
-    from faults.can_scenario import run_can_session
+    from odonetlab.faults.can_scenario import run_can_session
 
     s = run_can_session(work / "can", model, records, log=log)
     what = {"full": "transmit queue full (ENOBUFS)", "down": "interface down (ENETDOWN)",
@@ -89,8 +87,8 @@ def can_rows(work, model, records, log):
 
 
 def sensor_rows(work, model, log):
-    from faults.inputs import box_config
-    from faults.sensor_faults import faults_table, run_clean, run_fault
+    from odonetlab.faults.inputs import box_config
+    from odonetlab.faults.sensor_faults import faults_table, run_clean, run_fault
 
     from odonetd.config import config_from_mapping
 
@@ -108,7 +106,7 @@ def sensor_rows(work, model, log):
 
 
 def power_rows(work, model, records, cycles, log):
-    from faults.power_cut import run_power_cuts
+    from odonetlab.faults.power_cut import run_power_cuts
 
     r = run_power_cuts(work / "power", model, records, cycles, log=log)
     return [("power cut", f"SIGKILL at a random moment of a run ({r.kills_before_ready} of them during start-up)",
@@ -118,13 +116,13 @@ def power_rows(work, model, records, cycles, log):
 
 
 def fuzz_rows(n, log):
-    from faults.fuzz_targets import config_target, imu_target, ubx_framed, ubx_target
+    from odonetlab.faults.fuzz_targets import config_target, imu_target, ubx_framed, ubx_target
 
     from firmware_protocol.imu_link import SPEC_EXAMPLES, encode
 
     rng = random.Random(1)
     frames = b"".join(encode(m) for m in SPEC_EXAMPLES.values()) * 3
-    corpus = TOOLS.parent / "tests" / "reliability" / "corpus"
+    corpus = REPO / "tests" / "reliability" / "corpus"
 
     def mutate(b: bytes) -> bytes:
         d = bytearray(b)
@@ -215,7 +213,7 @@ def soak_rows(path: Path):
 
 
 def stall_rows(work, model, records, log):
-    from faults.host_stall import run_host_stall
+    from odonetlab.faults.host_stall import run_host_stall
 
     log("host stall: SIGSTOP for 2 s")
     r = run_host_stall(work / "stall", model, records, stall_s=2.0)
@@ -229,7 +227,7 @@ def stall_rows(work, model, records, log):
 
 
 def core_fuzz_rows(log):
-    from faults.core_fuzz import GNSS_FAULTS, IMU_FAULTS, run_core_fuzz
+    from odonetlab.faults.core_fuzz import GNSS_FAULTS, IMU_FAULTS, run_core_fuzz
 
     drive = REPO.parent / "shared" / "data" / "drives" / "gnssimu_drive0708a"
     if not (drive / "imu.csv").is_file():
@@ -273,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     import logging
 
     logging.basicConfig(level=logging.ERROR)
-    from faults import inputs as fi
-    from faults.model import standin_model
+    from odonetlab.faults import inputs as fi
+    from odonetlab.faults.model import standin_model
 
     work = Path(tempfile.mkdtemp(prefix="odonetd-reliability-"))
     t0 = time.monotonic()

@@ -44,14 +44,12 @@ import tempfile
 import time
 from pathlib import Path
 
-TOOLS = Path(__file__).resolve().parent
-REPO = TOOLS.parent
-sys.path.insert(0, str(TOOLS))
+from odonetlab.faults import inputs as fi
+from odonetlab.faults.daemon_proc import Feeder, NotifyListener, proc_sample, read_metrics, start_daemon, write_config
+from odonetlab.faults.model import standin_model
+from odonetlab.faults.serial_proxy import open_pty
 
-from faults import inputs as fi  # noqa: E402
-from faults.daemon_proc import Feeder, NotifyListener, proc_sample, read_metrics, start_daemon, write_config  # noqa: E402
-from faults.model import standin_model  # noqa: E402
-from faults.serial_proxy import open_pty  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 DEFAULT_JSON = REPO / "build" / "reliability" / "soak.json"
 

@@ -55,6 +55,12 @@ ODO_OFFSET = 16
 MOUNT_PITCH = 17
 MOUNT_YAW = 18
 MOUNT = slice(17, 19)
+VEL_H = slice(3, 5)  # north and east velocity
+PHI_N, PHI_E, PHI_D = 6, 7, 8
+LEVEL = slice(6, 8)  # the tilt: phi_n, phi_e
+HEADING = PHI_D
+ODO = slice(15, 17)  # pseudo-odometer scale and offset
+CALIB = slice(15, 19)  # the installation: odometer scale and offset, mounting pitch and yaw
 STATE_NAMES = (
     "dr_n", "dr_e", "dr_d", "dv_n", "dv_e", "dv_d", "phi_n", "phi_e", "phi_d",
     "dbg_x", "dbg_y", "dbg_z", "dba_x", "dba_y", "dba_z", "odo_scale", "odo_offset", "mount_pitch", "mount_yaw",

@@ -38,7 +38,7 @@ def gnss_position(
     l_n = C_bn @ l_b
     y = np.array((d[0] * (rm + h), d[1] * (rn + h) * np.cos(lat), -d[2])) + l_n
     H = np.zeros((3, ekf.N))
-    H[0, 0] = H[1, 1] = H[2, 2] = 1.0
+    np.fill_diagonal(H[:, ekf.POS], 1.0)
     H[:, ekf.ATT] = _skew(l_n)
     H[:, ekf.MOUNT] = -(C_bn @ C_vb @ _skew(lever_v))[:, 1:3]
     return y, H, np.asarray(sd_ned, dtype=float) ** 2
@@ -144,7 +144,7 @@ def pseudo_odometer(
 def zupt(v_n: Array, sigma_mps: float) -> tuple[Array, Array, Array]:
     """Zero velocity update: the IMU's NED velocity is zero."""
     H = np.zeros((3, ekf.N))
-    H[0, 3] = H[1, 4] = H[2, 5] = 1.0
+    np.fill_diagonal(H[:, ekf.VEL], 1.0)
     return np.asarray(v_n, dtype=float).copy(), H, np.full(3, sigma_mps * sigma_mps)
 
 
@@ -157,5 +157,5 @@ def zaru(omega_ib_b_corr: Array, C_bn: Array, omega_ie_n: Array, sigma_rad_s: fl
     y = omega_ib_b_corr - C_nb @ omega_ie_n
     H = np.zeros((3, ekf.N))
     H[:, ekf.ATT] = C_nb @ _skew(omega_ie_n)
-    H[0, 9] = H[1, 10] = H[2, 11] = -1.0
+    np.fill_diagonal(H[:, ekf.BG], -1.0)
     return y, H, np.full(3, sigma_rad_s * sigma_rad_s)

@@ -1,4 +1,4 @@
-"""Vehicle and sensor simulator with known truth (navigation-core issue).
+"""Vehicle and sensor simulator with known truth.
 
     from odonetd.sim import simulate, urban_loop, ImuErrors, GnssConfig, LeverArms
     res = simulate(urban_loop(), ImuErrors.consumer_mems(), GnssConfig(), mounting=np.radians([180, 0, 90]))

@@ -7,7 +7,6 @@ window), so tests that judge speed accuracy use the shipped model and skip witho
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,12 +24,9 @@ SHIPPED_CARD = REPO / "models" / "odonet.json"
 
 def make_tiny_model(folder: Path) -> tuple[Path, Path]:
     """speed_scaled = relu(mean over the window of |f_x| + |omega_z|) / 10: an ONNX graph with its
-    card (the reliability tests' stand-in, :func:`faults.model.standin_model`)."""
+    card (the reliability tests' stand-in, :func:`odonetlab.faults.model.standin_model`)."""
     pytest.importorskip("onnx")
-    tools = str(Path(__file__).resolve().parents[2] / "tools")
-    if tools not in sys.path:
-        sys.path.insert(0, tools)
-    from faults.model import standin_model
+    from odonetlab.faults.model import standin_model
 
     return standin_model(folder, stem="tiny", name="tiny-test-model")
 

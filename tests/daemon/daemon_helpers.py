@@ -4,14 +4,9 @@ folders are on one pytest command line)."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-TOOLS = Path(__file__).resolve().parents[2] / "tools"
-if str(TOOLS) not in sys.path:
-    sys.path.insert(0, str(TOOLS))
-
-from faults.pty_feed import FEEDER, make_pty, write_schedule  # noqa: E402  (re-exported for the tests)
+from odonetlab.faults.pty_feed import FEEDER, make_pty, write_schedule  # (re-exported for the tests)
 
 __all__ = ["FEEDER", "make_pty", "with_model", "write_schedule"]
 

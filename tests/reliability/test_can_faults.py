@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pytest
 
-from faults.can_scenario import run_can_session
+from odonetlab.faults.can_scenario import run_can_session
 
 RESUME_S = {"full": 0.5, "down": 0.5, "bus-off": 0.5, "gone": 1.5}  # retry_period 0.1 s, reopen_period 1 s (+ CI load)
 

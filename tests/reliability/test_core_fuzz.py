@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from faults.core_fuzz import GNSS_FAULTS, IMU_FAULTS, run_core_fuzz
+from odonetlab.faults.core_fuzz import GNSS_FAULTS, IMU_FAULTS, run_core_fuzz
 from firmware_protocol.imu_link import TIMELINE_CONFIRM
 from odonetd.timesync import TimeSyncConfig
 

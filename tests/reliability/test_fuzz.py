@@ -18,7 +18,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from faults.fuzz_targets import config_target, imu_target, ubx_framed, ubx_target
+from odonetlab.faults.fuzz_targets import config_target, imu_target, ubx_framed, ubx_target
 
 from firmware_protocol.imu_link import SPEC_EXAMPLES, encode
 

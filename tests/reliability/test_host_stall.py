@@ -12,7 +12,7 @@ bytes written to each port, and replays through ``odonetd replay`` without a res
 
 from __future__ import annotations
 
-from faults.host_stall import run_host_stall
+from odonetlab.faults.host_stall import run_host_stall
 
 
 def test_sigstop_for_2_s_is_a_stall_not_a_reset_and_loses_nothing(tmp_path, standin, base_drive):

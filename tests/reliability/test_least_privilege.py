@@ -30,8 +30,8 @@ from pathlib import Path
 
 import pytest
 
-from faults.daemon_proc import NotifyListener, socket_families, write_config
-from faults.serial_proxy import open_pty
+from odonetlab.faults.daemon_proc import NotifyListener, socket_families, write_config
+from odonetlab.faults.serial_proxy import open_pty
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT = REPO / "systemd" / "odonetd.service"

@@ -22,9 +22,9 @@ from pathlib import Path
 import can
 import pytest
 
-from faults.daemon_proc import Feeder, NotifyListener
-from faults.inputs import RX0_S, box_config
-from faults.serial_proxy import open_pty
+from odonetlab.faults.daemon_proc import Feeder, NotifyListener
+from odonetlab.faults.inputs import RX0_S, box_config
+from odonetlab.faults.serial_proxy import open_pty
 
 from firmware_protocol import can_frames as cf
 from firmware_protocol.imu_link import ImuSample, decode_frame

@@ -15,7 +15,7 @@ import os
 import subprocess
 import sys
 
-from faults.power_cut import run_power_cuts
+from odonetlab.faults.power_cut import run_power_cuts
 
 CYCLES = int(os.environ.get("ODONETD_POWER_CUTS", "50"))
 LOSS_S = 1.1

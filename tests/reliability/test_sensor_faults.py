@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import pytest
 
-from faults.sensor_faults import describe, faults_table, run_clean, run_fault
+from odonetlab.faults.sensor_faults import describe, faults_table, run_clean, run_fault
 
 from odonetd.config import config_from_mapping
 
@@ -22,7 +22,7 @@ FAULTS = {f.name: f for f in faults_table()}
 
 @pytest.fixture(scope="module")
 def cfg(standin):
-    from faults.inputs import box_config
+    from odonetlab.faults.inputs import box_config
 
     return config_from_mapping(box_config(*standin))
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import pytest
 
-from faults.serial_scenario import FAULTS, run_session
+from odonetlab.faults.serial_scenario import FAULTS, run_session
 
 # stated recovery bounds (s after the fault stops); measured 2026-12-13 (3 sessions): 0 s for byte
 # faults, stalls and the flood, 3.7-4.5 s after a 2.5 s unplug (the IMU gap flags 2 s, then the

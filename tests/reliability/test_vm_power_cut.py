@@ -20,8 +20,8 @@ import os
 
 import pytest
 
-from faults import vm_power_cut as vpc
-from faults.vm_power_cut_guest import write_records
+from odonetlab.faults import vm_power_cut as vpc
+from odonetlab.faults.vm_power_cut_guest import write_records
 
 CUTS = int(os.environ.get("ODONETD_VM_POWER_CUTS", "2"))
 

@@ -17,7 +17,7 @@ import os
 
 import pytest
 
-from faults import vm_sandbox as vs
+from odonetlab.faults import vm_sandbox as vs
 
 
 def _required() -> bool:

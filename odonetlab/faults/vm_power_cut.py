@@ -1,6 +1,6 @@
 """Power cuts of a whole machine: ``odonetd run`` recording onto ext4 in a QEMU guest that is killed.
 
-    python tools/faults/vm_power_cut.py --cuts 20 [--seed 1] [--json OUT.json]
+    python -m odonetlab.faults.vm_power_cut --cuts 20 [--seed 1] [--json OUT.json]
 
 The guest is the one ``tools/vcan_guest.py`` boots (Debian's kernel under QEMU TCG, the host's
 root read-only over 9p, this repository read-write), with one more device: a raw ext4 image
@@ -52,15 +52,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-TOOLS = Path(__file__).resolve().parents[1]
-REPO = TOOLS.parent
-if str(TOOLS) not in sys.path:
-    sys.path.insert(0, str(TOOLS))
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
 
-import vcan_guest  # noqa: E402
-from faults.vm_power_cut_guest import SOURCES, write_records  # noqa: E402
+from odonetlab.faults import vcan_guest  # noqa: E402
+from odonetlab.faults.vm_power_cut_guest import SOURCES, write_records  # noqa: E402
 
-GUEST_SCRIPT = TOOLS / "faults" / "vm_power_cut_guest.py"
+GUEST_SCRIPT = HERE / "vm_power_cut_guest.py"
 MOUNT, RUN_DIR = "/run/pcut", "/run/pcut-run"
 REC_REL, STATE_REL = "rec", "state.json"
 IMAGE_MIB = 64
@@ -202,7 +200,7 @@ def _guest_python() -> str:
 
 
 def _config_text(folder: Path, model, flush_period_s: float, save_period_s: float) -> str:
-    from faults.daemon_proc import write_config
+    from odonetlab.faults.daemon_proc import write_config
 
     cfg = write_config(folder, model, "@IMU_PORT@", "@GNSS_PORT@",
                        output={"interface": "candump-log", "log_path": f"{RUN_DIR}/can.log", "channel": "can0"},
@@ -333,7 +331,7 @@ def judge_readout(cut: Cut, feed_dir: Path, next_dir: Path, known_files: set[str
 def rejudge(workdir: Path, result_json: Path) -> VmCutResult:
     """Judge again, with this code, the cuts of a run kept in ``workdir`` (``--workdir``) whose
     result is ``result_json`` (``--json``): the boots' folders hold all the evidence."""
-    from faults.vm_power_cut_guest import read_records
+    from odonetlab.faults.vm_power_cut_guest import read_records
 
     old = json.loads(Path(result_json).read_text())
     share = Path(workdir) / "share"
@@ -361,8 +359,8 @@ def run_vm_power_cuts(workdir: Path, cuts: int, *, seed: int = 1, run_s: tuple[f
                       log=print) -> VmCutResult:
     """``cuts`` power cuts (``cuts + 1`` boots). Raises :class:`VmCutError` or
     ``vcan_guest.PrepareError`` when a boot cannot be made to feed at all."""
-    from faults import inputs as fi
-    from faults.model import standin_model
+    from odonetlab.faults import inputs as fi
+    from odonetlab.faults.model import standin_model
 
     t0 = time.monotonic()
     workdir = Path(workdir)

@@ -17,9 +17,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from faults.daemon_proc import Feeder, NotifyListener, read_metrics, start_daemon, write_config
-from faults.inputs import RX0_S
-from faults.serial_proxy import open_pty
+from odonetlab.faults.daemon_proc import Feeder, NotifyListener, read_metrics, start_daemon, write_config
+from odonetlab.faults.inputs import RX0_S
+from odonetlab.faults.serial_proxy import open_pty
 
 from odonetd.recorder import ReadStats, read_recording
 

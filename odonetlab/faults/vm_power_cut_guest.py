@@ -1,6 +1,6 @@
 """The guest side of a power cut under QEMU (run by :mod:`faults.vm_power_cut`, inside the guest).
 
-    python tools/faults/vm_power_cut_guest.py PLAN.json
+    python -m odonetlab.faults.vm_power_cut_guest PLAN.json
 
 Runs in the guest booted by ``tools/vcan_guest.py`` (chroot into the host root, this
 repository's ``.venv``), as root, with the ext4 image on ``/dev/vda``. Stdlib only, so that the

@@ -1,7 +1,7 @@
 """The unit's sandbox under systemd's own implementation: systemd/odonetd.service run by systemd as
 PID 1 of a QEMU guest, with onnxruntime loaded and inferring, and a probe of what it forbids.
 
-    python tools/faults/vm_sandbox.py [--json OUT.json]
+    python -m odonetlab.faults.vm_sandbox [--json OUT.json]
 
 The guest is ``tools/vcan_guest.py``'s (Debian's kernel under QEMU TCG, vcan0, the host root
 read-only over 9p) in its systemd mode: PID 1 is the host root's ``/lib/systemd/systemd``,
@@ -20,7 +20,7 @@ started on ``sandbox-check.target``. The units (in the guest's /run/systemd/syst
 - ``odonetd-probe.service``: the same [Service] directives (plus ``LimitRTPRIO=1``, as the
   control run has), made from that file by
   :func:`probe_unit` (Type=oneshot, no watchdog or restart), running
-  ``tools/faults/sandbox_probe.py``;
+  ``odonetlab/faults/sandbox_probe.py``;
 - ``sandbox-check.service`` (``faults/vm_sandbox_guest.py``, root, unsandboxed): runs the probe
   plainly and as the probe unit, starts odonetd.service on two ptys with SocketCAN output on
   vcan0, writes a drive to the ptys, counts the frames on vcan0, asks systemd and /proc about
@@ -45,13 +45,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-TOOLS = Path(__file__).resolve().parents[1]
-REPO = TOOLS.parent
-if str(TOOLS) not in sys.path:
-    sys.path.insert(0, str(TOOLS))
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
 
-import vcan_guest  # noqa: E402
-from faults.vm_power_cut_guest import write_records  # noqa: E402
+from odonetlab.faults import vcan_guest  # noqa: E402
+from odonetlab.faults.vm_power_cut_guest import write_records  # noqa: E402
 
 UNIT = REPO / "systemd" / "odonetd.service"
 RESULTS = "/run/vm-results"  # where the guest sees the results share
@@ -173,7 +171,7 @@ def drop_in(exec_start: str | None, pythonpath: str = "") -> str:
 
 def units(python: str) -> dict[str, str]:
     """The guest's units; ``python`` runs the (unsandboxed) check service."""
-    probe = str(TOOLS / "faults" / "sandbox_probe.py")
+    probe = str(HERE / "sandbox_probe.py")
     text = UNIT.read_text()
     upy, pythonpath = unit_python()
     return {
@@ -185,7 +183,7 @@ def units(python: str) -> dict[str, str]:
         "odonetd-probe.service.d/50-vm-check.conf": drop_in(None, pythonpath),
         "sandbox-check.service": "\n".join([
             "[Unit]", "DefaultDependencies=no", "", "[Service]", "Type=simple", f"WorkingDirectory={REPO}",
-            f"ExecStart={python} {TOOLS / 'faults' / 'vm_sandbox_guest.py'} {RESULTS}/plan.json",
+            f"ExecStart={python} {HERE / 'vm_sandbox_guest.py'} {RESULTS}/plan.json",
             f"StandardOutput=append:{RESULTS}/output", f"StandardError=append:{RESULTS}/output", ""]),
         "sandbox-check.target": "[Unit]\nDescription=odonetd sandbox check\nRequires=sandbox-check.service\n",
     }
@@ -253,9 +251,9 @@ def judge(result: dict) -> tuple[list[str], list[tuple[str, str, str, str]]]:
 
 def run_check(workdir: Path, *, feed_s: float = 20.0, speed: float = 0.3, timeout_s: float = 600.0, smp: int = 2,
               log=print) -> Check:
-    from faults import inputs as fi
-    from faults.daemon_proc import write_config
-    from faults.model import standin_model
+    from odonetlab.faults import inputs as fi
+    from odonetlab.faults.daemon_proc import write_config
+    from odonetlab.faults.model import standin_model
 
     t0 = time.monotonic()
     workdir = Path(workdir)
@@ -276,7 +274,7 @@ def run_check(workdir: Path, *, feed_s: float = 20.0, speed: float = 0.3, timeou
                            recorder={"directory": "/var/log/odonetd/recordings", "flush_period_s": 0.5},
                            persistence={"state_file": "/var/lib/odonetd/state.json", "save_period_s": 2.0},
                            health={"metrics_file": "/run/odonetd/metrics.json", "metrics_period_s": 0.5})
-        plan = {"python": unit_python()[0], "probe": str(TOOLS / "faults" / "sandbox_probe.py"), "config": cfg.read_text(),
+        plan = {"python": unit_python()[0], "probe": str(HERE / "sandbox_probe.py"), "config": cfg.read_text(),
                 "sysusers": str(REPO / "systemd" / "odonetd.sysusers"),
                 "tmpfiles": str(REPO / "systemd" / "odonetd.tmpfiles"),
                 "records": f"{RESULTS}/records.bin", "feed_s": feed_s, "speed": speed, "can_channel": "vcan0",

@@ -27,8 +27,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from faults.daemon_proc import Feeder, ForkServer, NotifyListener, alive, read_metrics, write_config
-from faults.serial_proxy import open_pty
+from odonetlab.faults.daemon_proc import Feeder, ForkServer, NotifyListener, alive, read_metrics, write_config
+from odonetlab.faults.serial_proxy import open_pty
 
 from odonetd.persist import try_load_state
 from odonetd.recorder import FILE_MAGIC, ReadStats, read_recording

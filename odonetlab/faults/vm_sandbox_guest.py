@@ -1,11 +1,11 @@
 """The guest side of the sandbox check (run by :mod:`faults.vm_sandbox` as a systemd unit).
 
-    python tools/faults/vm_sandbox_guest.py /run/vm-results/plan.json
+    python -m odonetlab.faults.vm_sandbox_guest /run/vm-results/plan.json
 
 Runs in the guest whose PID 1 is the host root's systemd (``tools/vcan_guest.py``'s systemd
 mode), as root, outside any sandbox. In order, each result into ``/run/vm-results``:
 
-1. ``tools/faults/sandbox_probe.py`` as a plain process of the odonetd user (RLIMIT_RTPRIO 1,
+1. ``odonetlab/faults/sandbox_probe.py`` as a plain process of the odonetd user (RLIMIT_RTPRIO 1,
    so that only the sandbox keeps it from SCHED_FIFO: the control), as plain root (for
    reference), then as ``odonetd-probe.service``, a unit with the [Service] directives of
    systemd/odonetd.service (``probe-sandboxed.json``); journald is started for the journal;

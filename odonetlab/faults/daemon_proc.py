@@ -30,7 +30,7 @@ from typing import Iterable
 
 import yaml
 
-from faults.inputs import box_config
+from odonetlab.faults.inputs import box_config
 
 REPO = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
@@ -155,7 +155,6 @@ def start_daemon(config: str | Path, notify_path: str | Path | None = None, *, w
 
 _FORK_SERVER = r"""
 import os, sys, signal, json
-sys.path.insert(0, sys.argv[1])
 # what `odonetd run` imports, loaded once here
 import numpy, onnxruntime, can, serial, yaml, pyubx2  # noqa
 import odonetd.cli, odonetd.daemon, odonetd.core, odonetd.speed.model, odonetd.io.can_output  # noqa
@@ -202,7 +201,7 @@ class ForkServer:
     """Forks ``odonetd run`` children from a process that imported the daemon once."""
 
     def __init__(self) -> None:
-        self.proc = subprocess.Popen([PYTHON, "-c", _FORK_SERVER, str(REPO)], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([PYTHON, "-c", _FORK_SERVER], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True, cwd=str(REPO))
         line = self.proc.stdout.readline().strip()
         if line != "ready":

@@ -24,10 +24,10 @@ from pathlib import Path
 import can
 
 from firmware_protocol import can_frames as cf
-from faults.can_env import CanEnvironment
-from faults.daemon_proc import Feeder
-from faults.inputs import box_config
-from faults.serial_proxy import open_pty
+from odonetlab.faults.can_env import CanEnvironment
+from odonetlab.faults.daemon_proc import Feeder
+from odonetlab.faults.inputs import box_config
+from odonetlab.faults.serial_proxy import open_pty
 
 DBC = Path(cf.__file__).resolve().parent / "odonetd.dbc"
 

@@ -1,6 +1,6 @@
 """Probe of a process's sandbox: tries what the unit's directives forbid and prints what happened.
 
-    python tools/faults/sandbox_probe.py [MARKER]    # one JSON object on stdout
+    python -m odonetlab.faults.sandbox_probe [MARKER]    # one JSON object on stdout
 
 Run by :mod:`faults.vm_sandbox_guest` in the guest: as a plain process of the daemon's user
 (the control: an attempt the sandbox forbids must succeed there, or fail otherwise), as plain

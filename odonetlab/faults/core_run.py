@@ -21,7 +21,7 @@ from odonetd.core import CoreSample, ProcessingCore, load_model
 from odonetd.io.can_output import OutFrame
 from odonetd.nav.earth import llh_to_ned
 
-from faults.inputs import GPS0_S
+from odonetlab.faults.inputs import GPS0_S
 
 
 @dataclass

@@ -25,7 +25,7 @@ chunk read from pair A, in this order:
   (``"noise"``), i.e. the byte rate times ``flood``.
 
 Counts of what was done are in :attr:`SerialFaultProxy.stats`. Standalone, for bench use with
-a real device upstream: ``python tools/faults/serial_proxy.py --upstream /dev/ttyUSB0 --link
+a real device upstream: ``python -m odonetlab.faults.serial_proxy --upstream /dev/ttyUSB0 --link
 /tmp/ttyIMU --drop 0.001 --flip 0.001``.
 """
 

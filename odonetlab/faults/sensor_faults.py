@@ -25,8 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from faults import inputs as fi
-from faults.core_run import CoreRun, fork_core, recovery_time, run_core
+from odonetlab.faults import inputs as fi
+from odonetlab.faults.core_run import CoreRun, fork_core, recovery_time, run_core
 
 RANGE_RAD_S = 0.35  # gyro range of the saturation scenario (the sharp turn reaches 0.48 rad/s)
 UNTIL_S = 64.0  # the runs stop here (the drive ends at 73 s with a stop)

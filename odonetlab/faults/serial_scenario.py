@@ -27,10 +27,10 @@ from pathlib import Path
 import can
 
 from firmware_protocol import can_frames as cf
-from faults.core_run import recovery_time
-from faults.daemon_proc import Feeder, NotifyListener, read_metrics, start_daemon, write_config
-from faults.inputs import GPS0_S
-from faults.serial_proxy import FaultSpec, SerialFaultProxy
+from odonetlab.faults.core_run import recovery_time
+from odonetlab.faults.daemon_proc import Feeder, NotifyListener, read_metrics, start_daemon, write_config
+from odonetlab.faults.inputs import GPS0_S
+from odonetlab.faults.serial_proxy import FaultSpec, SerialFaultProxy
 
 
 @dataclass(frozen=True)

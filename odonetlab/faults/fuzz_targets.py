@@ -13,7 +13,7 @@ refuse bad input, never raise something else).
 - :func:`config_target`: :func:`odonetd.config.load_config` on the bytes as a file: it returns a
   Config or raises ConfigError, nothing else.
 
-``python tools/faults/fuzz_targets.py imu|ubx|config [atheris args]`` runs a target under
+``python -m odonetlab.faults.fuzz_targets imu|ubx|config [atheris args]`` runs a target under
 atheris when it is installed (``pip install atheris``); the tests run them with hypothesis and
 on the corpus in tests/reliability/corpus/.
 """

@@ -1,0 +1,100 @@
+"""Standstill aiding: zero velocity (ZUPT) and zero angular rate (ZARU) while stationary.
+
+The standstill flag comes from a detector outside the navigator (:meth:`Navigator.set_stationary`;
+the daemon's is the network's zero-velocity output with its moving-speed veto,
+:mod:`odonetd.speed.pseudo_odometer`). While it is set, every ``zupt.interval_s``: ZUPT on the
+NED velocity, then ZARU on the mean bias-compensated rate since the last one, its noise including
+the samples' spread (engine vibration at idle is several deg/s per sample). Where GNSS confirms the
+standstill, the samples also measure the IMU's noise in the car (:mod:`odonetd.nav.imu_noise`),
+which raises the process noise where it is larger than the configured one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from odonetd.nav import ekf, updates
+from odonetd.nav.config import NavConfig
+from odonetd.nav.earth import omega_ie_n
+from odonetd.nav.imu_noise import StandstillNoise
+from odonetd.nav.ins import ImuSample
+
+DEG = math.pi / 180.0
+
+
+class StandstillAiding:
+    """ZUPT/ZARU of :class:`odonetd.nav.navigator.Navigator` and the standstill flag in use (a mixin)."""
+
+    def _init_standstill(self, cfg: NavConfig) -> None:
+        self._stationary: bool | None = None  # the detector's flag (None until one came)
+        self._t_last_zupt = -math.inf
+        self._gyro_sums = [0.0] * 7  # sums of the raw gyro (x, y, z, x^2, y^2, z^2, n) since the last ZARU
+        # the noise measured in the car at standstills raises q's random walks where it is larger (imu_noise.py)
+        self._noise = StandstillNoise() if cfg.imu.measure_in_vehicle else None
+        self._arw_vrw = (cfg.imu.arw_deg_per_sqrt_h, cfg.imu.vrw_mps_per_sqrt_h)
+
+    def _set_stationary_flag(self, stationary: bool) -> None:
+        """The detector's flag at its time: a new standstill restarts the ZARU sums."""
+        if stationary and not self._stationary:
+            self._gyro_sums = [0.0] * 7
+            self._t_last_zupt = -math.inf
+        if not stationary and self._noise is not None:
+            self._noise.end_standstill()
+        self._stationary = stationary
+
+    def _standstill_updates(self, sample: ImuSample) -> None:
+        """One stationary IMU sample: the noise measurement, the ZARU sums, and ZUPT/ZARU when due."""
+        st = self._state
+        w = sample.omega_ib_b
+        t = st.t_s
+        cfg = self.cfg
+        if self._noise is not None:
+            if self._static_by_gnss():
+                self._measure_noise(t, w, sample.f_ib_b)
+            else:  # GNSS does not confirm the standstill: this block is not one to measure on
+                self._noise.end_standstill()
+        sums = self._gyro_sums
+        sums[0] += w[0]
+        sums[1] += w[1]
+        sums[2] += w[2]
+        sums[3] += w[0] * w[0]
+        sums[4] += w[1] * w[1]
+        sums[5] += w[2] * w[2]
+        sums[6] += 1.0
+        if t - self._t_last_zupt >= cfg.zupt.interval_s - 1e-9:
+            self._t_last_zupt = t
+            y, H, r = updates.zupt(st.v_n, cfg.zupt.zupt_sigma_mps)
+            self._update("zupt", y, H, r)
+            st = self._state
+            # ZARU on the mean rate since the last one; its noise includes the samples' spread
+            n = sums[6]
+            mean = np.array(sums[0:3]) / n
+            var = np.maximum(np.array(sums[3:6]) / n - mean * mean, 0.0)
+            self._gyro_sums = [0.0] * 7
+            w_ie = omega_ie_n(float(st.llh[0]))
+            y, H, r = updates.zaru(mean - st.b_g, self._C_bn, w_ie, cfg.zupt.zaru_sigma_deg_per_s * DEG)
+            r = r + var / max(n - 1.0, 1.0)
+            self._update("zaru", y, H, r)
+
+    def _aligning_static(self) -> bool:
+        """Stationary by the detector's flag, or by GNSS where no flag has come."""
+        if self._stationary is not None:
+            return self._stationary
+        return self._static_by_gnss()
+
+    def _measure_noise(self, t: float, omega_ib_b, f_ib_b) -> None:
+        """A standstill sample to the in-vehicle noise estimate; a larger ARW or VRW than the one in use
+        becomes the process noise (never below the configured one)."""
+        got = self._noise.add(t, omega_ib_b, f_ib_b)
+        if got is None:
+            return
+        arw, vrw = max(got[0], self._arw_vrw[0]), max(got[1], self._arw_vrw[1])
+        if arw <= self._arw_vrw[0] * 1.05 and vrw <= self._arw_vrw[1] * 1.05:
+            return
+        self._arw_vrw = (arw, vrw)
+        self._q[ekf.VEL] = (vrw / 60.0) ** 2
+        self._q[ekf.ATT] = (arw * DEG / 60.0) ** 2
+        self._held_cache.clear()
+        self._health.count("imu_noise_raised")
