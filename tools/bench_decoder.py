@@ -5,7 +5,7 @@
 
 - IMU link FrameDecoder, clean stream and a stream with 1 % of the frames corrupted, fed in
   64-byte chunks (what a serial read returns at 115200 Bd);
-- the UBX framer alone, and framer + pyubx2 parse, on a synthetic NAV-PVT + NAV-HPPOSLLH
+- the UBX framer alone, and framer + parse_frame (the struct decoder of odonetd.gnss.ubx_decode for the epoch messages, pyubx2 for the rest), on a synthetic NAV-PVT + NAV-HPPOSLLH
   stream and on the real logs in ../shared/data/ubx when they are there;
 - the CAN SPEED frame encoder, for scale.
 
@@ -104,7 +104,7 @@ def main() -> None:
     print(f"UBX framer, synthetic NAV-PVT+HPPOSLLH:     {n_syn / t:10,.0f} messages/s")
     frames = frame_ubx(syn)
     t = best(lambda: [parse_frame(x) for x in frame_ubx(syn)], 1)
-    print(f"UBX framer + pyubx2 parse, synthetic:       {len(frames) / t:10,.0f} messages/s")
+    print(f"UBX framer + parse_frame, synthetic:        {len(frames) / t:10,.0f} messages/s")
 
     if UBX_DIR.is_dir():
         data = b"".join(p.read_bytes() for p in sorted(UBX_DIR.iterdir()) if p.is_file())
@@ -114,7 +114,7 @@ def main() -> None:
               f"({len(data) / t / 1e6:.1f} MB/s)")
         real = frame_ubx(data)
         t = best(lambda: [parse_frame(x) for x in real], 1)
-        print(f"pyubx2 parse alone, real logs (mixed types): {len(real) / t:10,.0f} messages/s")
+        print(f"parse_frame alone, real logs (mixed types): {len(real) / t:10,.0f} messages/s")
     else:
         print(f"(no real logs at {UBX_DIR})")
 

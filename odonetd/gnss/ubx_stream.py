@@ -1,4 +1,5 @@
-"""Reading UBX from a u-blox receiver's byte stream: an incremental framer, then pyubx2's parser.
+"""Reading UBX from a u-blox receiver's byte stream: an incremental framer, then pyubx2's parser
+(its tables compiled into one struct call for the messages of every epoch, :mod:`odonetd.gnss.ubx_decode`).
 
 The receiver's port carries UBX mixed with NMEA and RTCM3, log files start with ``#`` comment
 lines, and a serial link adds garbage and truncation. :class:`UbxFramer` cuts complete,
@@ -31,6 +32,7 @@ from dataclasses import dataclass, fields
 from pyubx2 import UBXReader
 
 from firmware_protocol.crc import fletcher8
+from odonetd.gnss.ubx_decode import LAYOUTS, decode
 
 __all__ = [
     "UBX_SYNC",
@@ -285,7 +287,13 @@ class UbxParseError(ValueError):
 
 
 def parse_frame(raw: bytes):
-    """Parse one UBX frame (as returned by :class:`UbxFramer`) into a ``pyubx2.UBXMessage``."""
+    """Parse one UBX frame (as returned by :class:`UbxFramer`) into a ``pyubx2.UBXMessage``, or,
+    for the fixed-layout messages of :mod:`odonetd.gnss.ubx_decode`, into the same attributes
+    decoded with one struct call."""
+    layout = LAYOUTS.get(bytes(raw[2:4]))
+    size = len(raw) - 8
+    if layout is not None and size == layout.struct.size and raw[4] | (raw[5] << 8) == size:
+        return decode(layout, bytes(raw))  # the framer has checked the checksum
     try:
         return UBXReader.parse(raw)
     except Exception as err:  # pyubx2 raises several unrelated types for bad payloads
