@@ -540,7 +540,7 @@ class ProcessingCore:
                 if self.nav_running and self.nav.state is not None:
                     if not self._wheel_line_live(t):
                         self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo")
-                    self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity)
+                    self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity, "pseudo")
         return self._outputs(t, tstate, pseudo)
 
     def _wheel_line(self, t: float, omega: np.ndarray, f: np.ndarray) -> None:

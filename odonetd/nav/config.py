@@ -164,7 +164,8 @@ class OdometerConfig:
     outage_refuse_above_mps: float = param(
         1.0, lo=0.0, hi=10.0, unit="m/s",
         doc="without a usable fix, the pseudo-odometer is not used at all (counted "
-        "pseudo_odo_refused_in_outage; NHC and the wheel line stay) while the mean of the network's error "
+        "pseudo_odo_refused_in_outage; NHC and the wheel line stay), nor the network's standstill flag "
+        "(counted zupt_refused_in_outage), while the mean of the network's error "
         "against the GNSS-aided speed measured before the outage (its bias on this drive, over "
         "calibration_check_window_s; none where the learned calibration is applied) is larger than this: "
         "an outage integrates a bias of metres per second into position, further than NHC alone lets it "

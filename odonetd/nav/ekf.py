@@ -38,7 +38,6 @@ from odonetd.nav.rotation import (
     quat_multiply,
     quat_multiply_floats,
     quat_to_rotvec,
-    rotvec_to_quat,
     rotvec_to_quat_floats,
 )
 

@@ -76,7 +76,7 @@ class Initialisation:
         while self._events and self._events[0][0] <= sample.t_s:
             t_e, _, kind, payload = heapq.heappop(self._events)
             if kind == "stationary":
-                self._stationary = payload
+                self._stationary, self._stationary_source = payload
             elif kind == "speed":
                 self._health.count("speed_before_init")
             elif kind == "gnss" and self.cfg.gnss.enabled:

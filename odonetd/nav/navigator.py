@@ -52,10 +52,11 @@ from odonetd.nav.initialisation import Initialisation
 from odonetd.nav.ins import ImuSample, Increment, NavState, increment, mechanise
 from odonetd.nav.persisted import PersistedNavState
 from odonetd.nav.rotation import dcm_to_euler, quat_to_dcm_floats, rotvec_to_quat_floats
-from odonetd.nav.solution import FusionMode, MountingStatus, NavSolution, SpeedSolution, SpeedSource, SpeedTrack
+from odonetd.nav.solution import (FusionMode, MountingStatus, NavSolution, SpeedSolution, SpeedSource, SpeedTrack,
+                                  StandstillSource)  # fmt: skip
 
 __all__ = ["FusionMode", "MountingStatus", "NavSolution", "Navigator", "PersistedNavState", "SpeedSolution",
-           "SpeedSource", "SpeedTrack"]  # fmt: skip
+           "SpeedSource", "SpeedTrack", "StandstillSource"]  # fmt: skip
 
 Array = np.ndarray
 DEG = math.pi / 180.0
@@ -133,6 +134,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             self._health.count("imu_out_of_order")
             return
         sample = ImuSample(t_s, w, f)
+        self._imu_still.add(t_s, w, f)
         if self._state is None:
             self._imu_prev = sample
             self._initialise(sample)
@@ -173,9 +175,13 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             return
         self._push(float(t_s), "speed", (float(speed_mps), float(sigma_mps), source))
 
-    def set_stationary(self, t_s: float, stationary: bool) -> None:
-        """From a zero-velocity detector: ZUPT and ZARU are applied while stationary."""
-        self._push(float(t_s), "stationary", bool(stationary))
+    def set_stationary(self, t_s: float, stationary: bool, source: StandstillSource = "detector") -> None:
+        """From a zero-velocity detector: ZUPT and ZARU are applied while stationary. ``source``
+        ``"pseudo"`` says the flag is the network's own (its zero-velocity output): it is then not
+        used where the network is refused (:meth:`_standstill_in_use`)."""
+        if source not in ("detector", "pseudo"):
+            raise ValueError(f"set_stationary: source {source!r} is not 'detector' or 'pseudo'")
+        self._push(float(t_s), "stationary", (bool(stationary), source))
 
     def set_mounting(self, C_bv: Array, status: MountingStatus, sd_rad: tuple[float, float] | None = None) -> None:
         """Replace the mounting estimate (e.g. from :mod:`odonetlab.nav.mounting`) and its status."""
@@ -262,7 +268,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             odo_offset_mps=offset,
             odo_offset_sd_mps=float(sd[ekf.ODO_OFFSET]),
             time_since_gnss_s=st.t_s - self._t_last_gnss,
-            stationary=bool(self._stationary),  # the switch in use
+            stationary=self._standstill_in_use(),  # the switch in use
             integrity=self._integrity.level if self._integrity is not None else "ok",
             outage_speed_error_mps=outage_err,
         )
@@ -281,7 +287,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             speed,
             speed_sd,
             st.t_s - self._t_last_gnss,
-            bool(self._stationary),
+            self._standstill_in_use(),
             self._integrity.level if self._integrity is not None else "ok",
         )
 
@@ -445,7 +451,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
                 return
             self._speed(speed, sigma, source)
         elif kind == "stationary":
-            self._set_stationary_flag(payload)
+            self._set_stationary_flag(*payload)
 
     def _sample_updates(self, sample: ImuSample) -> None:
         """The updates of every IMU sample: ZUPT/ZARU at a standstill, else NHC when due; the mode
@@ -456,7 +462,9 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         self._omega_corr = np.array((w[0] - bg[0], w[1] - bg[1], w[2] - bg[2]))
         t = st.t_s
         cfg = self.cfg
-        if self._stationary and cfg.zupt.enabled:
+        standstill = self._standstill_in_use()
+        self._standstill_edges(standstill)
+        if standstill and cfg.zupt.enabled:
             self._standstill_updates(sample)
         elif self._nhc_due(t):
             self._nhc_update(t)

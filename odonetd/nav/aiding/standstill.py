@@ -2,7 +2,11 @@
 
 The standstill flag comes from a detector outside the navigator (:meth:`Navigator.set_stationary`;
 the daemon's is the network's zero-velocity output with its moving-speed veto,
-:mod:`odonetd.speed.pseudo_odometer`). While it is set, every ``zupt.interval_s``: ZUPT on the
+:mod:`odonetd.speed.pseudo_odometer`). The network's flag is not used in an outage where the
+network itself is refused (``odometer.outage_refuse_above_mps``): a network that reads this car's
+speed metres per second wrong also reads its driving as standstills. The causal IMU-only test of
+:mod:`odonetd.nav.imu_standstill` decides there instead. While a standstill is in use,
+every ``zupt.interval_s``: ZUPT on the
 NED velocity, then ZARU on the mean bias-compensated rate since the last one, its noise including
 the samples' spread (engine vibration at idle is several deg/s per sample). Where GNSS confirms the
 standstill, the samples also measure the IMU's noise in the car (:mod:`odonetd.nav.imu_noise`),
@@ -19,6 +23,7 @@ from odonetd.nav import ekf, updates
 from odonetd.nav.config import NavConfig
 from odonetd.nav.earth import omega_ie_n
 from odonetd.nav.imu_noise import StandstillNoise
+from odonetd.nav.imu_standstill import ImuStandstill
 from odonetd.nav.ins import ImuSample
 
 DEG = math.pi / 180.0
@@ -29,20 +34,47 @@ class StandstillAiding:
 
     def _init_standstill(self, cfg: NavConfig) -> None:
         self._stationary: bool | None = None  # the detector's flag (None until one came)
+        self._stationary_source = "detector"
+        self._standstill_refused = False  # the network's flag is set and not used (counted once per episode)
+        self._standstill_prev = False  # a standstill was in use at the previous sample
+        self._imu_still = ImuStandstill()  # decides where the network's flag is not used
         self._t_last_zupt = -math.inf
         self._gyro_sums = [0.0] * 7  # sums of the raw gyro (x, y, z, x^2, y^2, z^2, n) since the last ZARU
         # the noise measured in the car at standstills raises q's random walks where it is larger (imu_noise.py)
         self._noise = StandstillNoise() if cfg.imu.measure_in_vehicle else None
         self._arw_vrw = (cfg.imu.arw_deg_per_sqrt_h, cfg.imu.vrw_mps_per_sqrt_h)
 
-    def _set_stationary_flag(self, stationary: bool) -> None:
-        """The detector's flag at its time: a new standstill restarts the ZARU sums."""
-        if stationary and not self._stationary:
-            self._gyro_sums = [0.0] * 7
-            self._t_last_zupt = -math.inf
+    def _set_stationary_flag(self, stationary: bool, source: str) -> None:
+        """The detector's flag at its time."""
+        self._stationary_source = source
         if not stationary and self._noise is not None:
             self._noise.end_standstill()
         self._stationary = stationary
+
+    def _network_flag_refused(self) -> bool:
+        """The flag is the network's, and the network is refused in this outage."""
+        oe = self._outage_err
+        return self._stationary_source == "pseudo" and oe is not None and oe.refused
+
+    def _standstill_in_use(self) -> bool:
+        """The standstill as applied: the flag, or the IMU-only test where the network's flag is refused."""
+        if self._network_flag_refused():
+            return self._imu_still.stationary() is True
+        return bool(self._stationary)
+
+    def _standstill_edges(self, in_use: bool) -> None:
+        """Per sample: a new standstill restarts the ZARU sums; the network's flags not used and the
+        IMU-only standstills used instead are counted, once per episode."""
+        if in_use and not self._standstill_prev:
+            self._gyro_sums = [0.0] * 7
+            self._t_last_zupt = -math.inf
+            if self._network_flag_refused():
+                self._health.count("zupt_by_imu_test")
+        refused = bool(self._stationary) and self._network_flag_refused()
+        if refused and not self._standstill_refused:
+            self._health.count("zupt_refused_in_outage")
+        self._standstill_refused = refused
+        self._standstill_prev = in_use
 
     def _standstill_updates(self, sample: ImuSample) -> None:
         """One stationary IMU sample: the noise measurement, the ZARU sums, and ZUPT/ZARU when due."""
