@@ -14,15 +14,13 @@ holds the event queue, the propagation (strapdown :mod:`odonetd.nav.ins`, covari
 feedback, the solution and the state to persist. Each source is a mixin in its own module, as
 PX4 EKF2 keeps one file per aid source:
 
-===============================  ==============================================================
-:mod:`odonetd.nav.initialisation`  levelling, alignment, heading from GNSS (INITIALISING, ALIGNING)
-:mod:`odonetd.nav.aiding.gnss`     fix selection and std, late fixes, glitches, resets to GNSS
-:mod:`odonetd.nav.aiding.odometer` pseudo-odometer (calibration, outage error), wheel odometer
-:mod:`odonetd.nav.aiding.standstill`  ZUPT and ZARU, the IMU noise measured at standstills
-:mod:`odonetd.nav.aiding.nhc`      the non-holonomic constraint
-:mod:`odonetd.nav.aiding.mounting`  the mounting: given, restored, searched from nothing, its status
-:mod:`odonetd.nav.aiding.gating`   innovation gate, rejection streaks, soft use, inflation, integrity
-===============================  ==============================================================
+- :mod:`odonetd.nav.initialisation`: levelling, alignment, heading from GNSS (INITIALISING, ALIGNING);
+- :mod:`odonetd.nav.aiding.gnss`: fix selection and std, late fixes, glitches, resets to GNSS;
+- :mod:`odonetd.nav.aiding.odometer`: the pseudo-odometer (calibration, outage error), a wheel odometer;
+- :mod:`odonetd.nav.aiding.standstill`: ZUPT and ZARU, the IMU noise measured at standstills;
+- :mod:`odonetd.nav.aiding.nhc`: the non-holonomic constraint;
+- :mod:`odonetd.nav.aiding.mounting`: the mounting given, restored, searched from nothing, its status;
+- :mod:`odonetd.nav.aiding.gating`: the innovation gate, rejection streaks, soft use, inflation, integrity.
 
 The mixins share the navigator's state (``_state``, ``_ekf``, ``_C_bn``, ``_C_bv``, ``_health``,
 ``_mode``); each initialises the attributes it owns in its ``_init_*`` method.
