@@ -45,7 +45,7 @@ import time
 from pathlib import Path
 
 from odonetlab.faults import inputs as fi
-from odonetlab.faults.daemon_proc import Feeder, NotifyListener, proc_sample, read_metrics, start_daemon, write_config
+from odonetlab.faults.daemon_proc import Feeder, NotifyListener, proc_sample, read_metrics, reap, start_daemon, write_config
 from odonetlab.faults.model import standin_model
 from odonetlab.faults.serial_proxy import open_pty
 
@@ -136,11 +136,7 @@ def soak(minutes: float, workdir: Path, *, rss_growth_mib: float, rate_drift: fl
         result["stop_s"] = round(time.monotonic() - t_term, 2)
         result["exit_status"] = rc
     finally:
-        if feeder is not None:
-            feeder.stop()
-        if d.poll() is None:
-            d.kill()
-            d.wait()
+        reap(d, feeder)
         pings = notify.pings()
         notify.close()
         for fd in (imu_m, imu_s, gnss_m, gnss_s):

@@ -243,6 +243,16 @@ class ForkServer:
             self.proc.kill()
 
 
+def reap(daemon: subprocess.Popen, feeder: "Feeder | None" = None) -> None:
+    """The teardown of a run, whatever happened in it: the feeder stopped, the daemon killed and
+    waited for if it still runs."""
+    if feeder is not None:
+        feeder.stop()
+    if daemon.poll() is None:
+        daemon.kill()
+        daemon.wait()
+
+
 def alive(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as fh:

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from odonetlab.faults.daemon_proc import Feeder, NotifyListener, read_metrics, start_daemon, write_config
+from odonetlab.faults.daemon_proc import Feeder, NotifyListener, read_metrics, reap, start_daemon, write_config
 from odonetlab.faults.inputs import RX0_S
 from odonetlab.faults.serial_proxy import open_pty
 
@@ -78,11 +78,7 @@ def run_host_stall(workdir: Path, model, records, *, feed_s: float = 18.0, stall
         d.send_signal(signal.SIGTERM)
         res.exit_status = d.wait(timeout=30)
     finally:
-        if feeder is not None:
-            feeder.stop()
-        if d.poll() is None:
-            d.kill()
-            d.wait()
+        reap(d, feeder)
         notify.close()
         for fd in (imu_m, imu_s, gnss_m, gnss_s):
             os.close(fd)

@@ -28,7 +28,7 @@ import can
 
 from firmware_protocol import can_frames as cf
 from odonetlab.faults.core_run import recovery_time
-from odonetlab.faults.daemon_proc import Feeder, NotifyListener, read_metrics, start_daemon, write_config
+from odonetlab.faults.daemon_proc import Feeder, NotifyListener, read_metrics, reap, start_daemon, write_config
 from odonetlab.faults.inputs import GPS0_S
 from odonetlab.faults.serial_proxy import FaultSpec, SerialFaultProxy
 
@@ -169,11 +169,7 @@ def run_session(workdir: Path, model, records, *, warmup_s: float = 14.0, fault_
         rc = d.wait(timeout=30)
         stop_s = time.monotonic() - t_term
     finally:
-        if feeder is not None:
-            feeder.stop()
-        if d.poll() is None:
-            d.kill()
-            d.wait()
+        reap(d, feeder)
         notify.close()
         imu.close()
         gnss.close()
