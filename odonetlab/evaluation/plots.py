@@ -155,7 +155,8 @@ def outage_figures(result: OutageResult, out_dir: Path) -> list[Path]:
         _cdf(ax, np.concatenate(errs) if errs else np.zeros(0), color=MODE_COLORS.get(m), label=MODE_LABELS.get(m, m))
     doc = result.doc
     sched = doc.get("schedule", {})
-    ax.set_xlabel("horizontal error at the antenna during the outages (m)")
+    ax.set_xscale("log")  # errors span centimetres to hundreds of metres: one long tail would flatten the rest
+    ax.set_xlabel("horizontal error at the antenna during the outages (m, log scale)")
     ax.set_ylabel("share of the fixes withheld")
     ax.grid(alpha=0.3)
     ax.legend(title="speed aiding in the outages")
