@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the processing core and the daemon (issue 5 / issue 6 form).
+"""Benchmark of the processing core and the daemon.
 
     python tools/bench.py --json                 # all figures, one JSON object on stdout
     python tools/bench.py --realtime-s 30        # longer real-time run

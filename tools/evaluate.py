@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Evaluate odonetd on recorded drives through the daemon's own processing core (issue 6).
+"""Evaluate odonetd on recorded drives through the daemon's own processing core.
 
     python tools/evaluate.py speed DRIVE_DIR... [--model models/odonet.onnx] [--json] [--plots DIR]
     python tools/evaluate.py outages DRIVE_DIR... --outage-s 60 --period-s 180 --offsets-s 60,120,180

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""OdoNet evaluation on data the scored model never saw (issue 4, "Must show").
+"""OdoNet evaluation on data the scored model never saw.
 
     .venv/bin/python tools/odonet_eval.py --out out/odonet_eval            # everything (about 15 min on 2 cores)
     .venv/bin/python tools/odonet_eval.py --parts lodo single --reuse       # reuse the models trained before
