@@ -34,7 +34,6 @@ INPUT_COUNTERS = (
     "imu_noise_raised",  # the process noise raised to the IMU noise measured at a standstill (odonetd.nav.imu_noise)
     "pseudo_odo_refused_in_outage",  # the network's recent error too large to use it in this outage
     "zupt_refused_in_outage",  # a standstill flagged by the network not used: the network is refused in this outage
-    "zupt_by_imu_test",  # a standstill found by the IMU-only test used there instead (odonetd.nav.imu_standstill)
     "pseudo_odo_outage_sd_raised",  # an outage's network error std raised to its measured RMS (odometer.outage_error_from_recent)
     "mounting_found",  # the search concluded (the rotation set, status coarse)
     "mounting_prior_disagrees",  # ... more than nav.mounting.prior_tolerance_deg from the installer's axes

@@ -132,7 +132,6 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             self._health.count("imu_out_of_order")
             return
         sample = ImuSample(t_s, w, f)
-        self._imu_still.add(t_s, w, f)
         if self._state is None:
             self._imu_prev = sample
             self._initialise(sample)

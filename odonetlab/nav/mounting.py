@@ -48,7 +48,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from odonetd.nav import earth, imu_standstill
+from odonetd.nav import earth
 from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_to_rotvec, rotvec_to_dcm, wahba
 
 Array = np.ndarray
@@ -57,11 +57,10 @@ Array = np.ndarray
 # engine vibration (WID: 0.5 m/s^2 rms at idle, more than while driving) is removed by a 0.25 s
 # boxcar; what is left at a standstill is about 0.02 m/s^2 and 0.0007 rad/s rms over 1 s, while
 # driving gives at least 0.06 m/s^2 and 0.003 rad/s almost always.
-# the thresholds of the daemon's causal test (odonetd.nav.imu_standstill), here on centred windows
-STATIONARY_LOWPASS_S = imu_standstill.LOWPASS_S
-STATIONARY_WINDOW_S = imu_standstill.WINDOW_S
-STATIONARY_ACCEL_STD_MPS2 = imu_standstill.ACCEL_STD_MAX_MPS2
-STATIONARY_GYRO_STD_RAD_S = imu_standstill.GYRO_STD_MAX_RAD_S
+STATIONARY_LOWPASS_S = 0.25
+STATIONARY_WINDOW_S = 1.0
+STATIONARY_ACCEL_STD_MPS2 = 0.05  # rms of the low-passed specific force about its window mean
+STATIONARY_GYRO_STD_RAD_S = 0.004  # rms of the low-passed angular rate (about 0.23 deg/s)
 
 # Body roll of a car per m/s^2 of lateral acceleration: typically 3-7 deg/g (0.005-0.012 rad per
 # m/s^2). Prior mean of the estimator's body-roll coefficient; its sigma is an argument.

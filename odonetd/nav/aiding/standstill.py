@@ -4,8 +4,7 @@ The standstill flag comes from a detector outside the navigator (:meth:`Navigato
 the daemon's is the network's zero-velocity output with its moving-speed veto,
 :mod:`odonetd.speed.pseudo_odometer`). The network's flag is not used in an outage where the
 network itself is refused (``odometer.outage_refuse_above_mps``): a network that reads this car's
-speed metres per second wrong also reads its driving as standstills. The causal IMU-only test of
-:mod:`odonetd.nav.imu_standstill` decides there instead. While a standstill is in use,
+speed metres per second wrong also reads its driving as standstills. While a standstill is in use,
 every ``zupt.interval_s``: ZUPT on the
 NED velocity, then ZARU on the mean bias-compensated rate since the last one, its noise including
 the samples' spread (engine vibration at idle is several deg/s per sample). Where GNSS confirms the
@@ -23,7 +22,6 @@ from odonetd.nav import ekf, updates
 from odonetd.nav.config import NavConfig
 from odonetd.nav.earth import omega_ie_n
 from odonetd.nav.imu_noise import StandstillNoise
-from odonetd.nav.imu_standstill import ImuStandstill
 from odonetd.nav.ins import ImuSample
 
 DEG = math.pi / 180.0
@@ -37,7 +35,6 @@ class StandstillAiding:
         self._stationary_source = "detector"
         self._standstill_refused = False  # the network's flag is set and not used (counted once per episode)
         self._standstill_prev = False  # a standstill was in use at the previous sample
-        self._imu_still = ImuStandstill()  # decides where the network's flag is not used
         self._t_last_zupt = -math.inf
         self._gyro_sums = [0.0] * 7  # sums of the raw gyro (x, y, z, x^2, y^2, z^2, n) since the last ZARU
         # the noise measured in the car at standstills raises q's random walks where it is larger (imu_noise.py)
@@ -57,19 +54,15 @@ class StandstillAiding:
         return self._stationary_source == "pseudo" and oe is not None and oe.refused
 
     def _standstill_in_use(self) -> bool:
-        """The standstill as applied: the flag, or the IMU-only test where the network's flag is refused."""
-        if self._network_flag_refused():
-            return self._imu_still.stationary() is True
-        return bool(self._stationary)
+        """The standstill as applied: the flag, unless it is the network's and the network is refused."""
+        return bool(self._stationary) and not self._network_flag_refused()
 
     def _standstill_edges(self, in_use: bool) -> None:
-        """Per sample: a new standstill restarts the ZARU sums; the network's flags not used and the
-        IMU-only standstills used instead are counted, once per episode."""
+        """Per sample: a new standstill restarts the ZARU sums; the network's flags not used are
+        counted, once per episode."""
         if in_use and not self._standstill_prev:
             self._gyro_sums = [0.0] * 7
             self._t_last_zupt = -math.inf
-            if self._network_flag_refused():
-                self._health.count("zupt_by_imu_test")
         refused = bool(self._stationary) and self._network_flag_refused()
         if refused and not self._standstill_refused:
             self._health.count("zupt_refused_in_outage")
