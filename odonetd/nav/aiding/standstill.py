@@ -5,9 +5,8 @@ the daemon's is the network's zero-velocity output with its moving-speed veto,
 :mod:`odonetd.speed.pseudo_odometer`). The network's flag is not used in an outage where the
 network itself is refused (``odometer.outage_refuse_above_mps``): a network that reads this car's
 speed metres per second wrong also reads its driving as standstills. While a standstill is in use,
-every ``zupt.interval_s``: ZUPT on the
-NED velocity, then ZARU on the mean bias-compensated rate since the last one, its noise including
-the samples' spread (engine vibration at idle is several deg/s per sample). Where GNSS confirms the
+every ``zupt.interval_s``: ZUPT on the NED velocity, then ZARU on the mean bias-compensated rate
+since the last one, its noise including the samples' spread (engine vibration at idle is several deg/s per sample). Where GNSS confirms the
 standstill, the samples also measure the IMU's noise in the car (:mod:`odonetd.nav.imu_noise`),
 which raises the process noise where it is larger than the configured one.
 """
