@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -45,6 +44,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 from odonetd.data.drive import Drive, DriveError, find_drives, load_drive
+from odonetlab.evaluation.tables import jsonable
 from odonetlab.splits import SplitError, select_split
 
 DEFAULT_MODEL = Path("models/odonet.onnx")
@@ -56,19 +56,6 @@ def _one_line(exc: BaseException) -> str:
 
 def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
-
-
-def _jsonable(x):
-    """NaN and infinities become null (strict JSON); numpy scalars become Python numbers."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "item") and not isinstance(x, (str, bytes)):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def _offsets(text: str) -> list[float]:
@@ -183,7 +170,7 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
         for p in speed_figures(res.series, Path(args.plots), res.doc):
             _progress(f"wrote {p}")
     if args.json:
-        print(json.dumps(_jsonable(res.doc), indent=1, allow_nan=False))
+        print(json.dumps(jsonable(res.doc), indent=1, allow_nan=False))
     else:
         from odonetlab.evaluation.tables import speed_table
 
@@ -224,7 +211,7 @@ def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
         for p in outage_figures(res, Path(args.plots)):
             _progress(f"wrote {p}")
     if args.json:
-        print(json.dumps(_jsonable(res.doc), indent=1, allow_nan=False))
+        print(json.dumps(jsonable(res.doc), indent=1, allow_nan=False))
     else:
         from odonetlab.evaluation.tables import outage_table
 

@@ -1,4 +1,4 @@
-"""Readable tables of the evaluation documents (``tools/evaluate.py`` without ``--json``)."""
+"""Readable tables of the evaluation documents (``tools/evaluate.py`` without ``--json``), and their strict JSON (:func:`jsonable`)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,19 @@ PAPER_SPEED = {"raw_rmse": 0.49, "raw_mae": 0.32, "filtered_rmse": "0.24-0.49", 
 PAPER_OUTAGES = {"nhc": 12.31, "pseudo_odo": 3.95, "ref_odo": 3.14}
 PAPER_REDUCTION = {"pseudo_odo": 68.0, "ref_odo": 74.0}
 MODE_TITLES = {"nhc": "NHC only", "pseudo_odo": "pseudo-odometer", "ref_odo": "wheel odometer (ref speed)"}
+
+
+def jsonable(x):
+    """NaN and infinities become null (strict JSON); numpy scalars become Python numbers; tuples lists."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if hasattr(x, "item") and not isinstance(x, (str, bytes)):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def _f(x: Any, fmt: str = "{:.2f}", none: str = "-") -> str:

@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from odonetlab.evaluation.tables import jsonable
 from odonetlab.splits import Splits, load_splits
 from odonetlab.training import pipeline
 
@@ -333,7 +334,7 @@ def score_fold(fold: Fold, drives: Mapping, models: Mapping[str, Path], outages:
 
 def _score_key(onnx: Path, fold: Fold, outages: OutageSpec | None) -> dict[str, Any]:
     spec = None if outages is None or fold.vehicle not in outages.vehicles else dataclasses.asdict(outages)
-    return {"format": SCORE_FORMAT, "onnx_sha256": sha256_of(onnx), "scored": list(fold.scored), "outages": _jsonable(spec)}
+    return {"format": SCORE_FORMAT, "onnx_sha256": sha256_of(onnx), "scored": list(fold.scored), "outages": jsonable(spec)}
 
 
 def run_one(fold: Fold, seed: int, cfg: StudyConfig, cds: Mapping, drives: Mapping, vehicle_of: Mapping[str, str],
@@ -363,24 +364,11 @@ def run_one(fold: Fold, seed: int, cfg: StudyConfig, cds: Mapping, drives: Mappi
                      "validation_rmse": card["validation"]["rmse_mps"]},
         **score,
     }  # fmt: skip
-    score_path.write_text(json.dumps(_jsonable(doc), indent=1, allow_nan=False) + "\n")
+    score_path.write_text(json.dumps(jsonable(doc), indent=1, allow_nan=False) + "\n")
     return doc
 
 
 # ------------------------------------------------------------------------------------ report
-
-
-def _jsonable(x):
-    """NaN and infinities become null (strict JSON); numpy scalars Python numbers; tuples lists."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "item") and not isinstance(x, (str, bytes)):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def spread(values: Iterable[float | None]) -> dict[str, float | int | None]:
@@ -538,7 +526,7 @@ def build_report(cfg: StudyConfig, folds: Sequence[Fold], skipped: Sequence[Mapp
                 pooled = pooled_vehicle(runs, cfg.seeds, vf)
                 if pooled:
                     report["pooled"][v] = {"drives": sum(len(f.scored) for f in vf), "runs": pooled, "aggregate": aggregate(pooled)}
-    return _jsonable(report)
+    return jsonable(report)
 
 
 def write_report(report: Mapping[str, Any], out_dir: Path) -> tuple[Path, Path, Path]:
