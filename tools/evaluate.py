@@ -155,9 +155,15 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
 
     t0 = time.perf_counter()
     model_for, models = _per_drive(args, drives)  # refuse a bad model before minutes of work
+    pool = args.pool_drives
     res = speed_experiment(drives, model_path=_model_path(args), progress=_progress, overrides=_overrides(args),
                            model_for=model_for, installation=args.installation, score_within=args.score_within)  # fmt: skip
     res.doc["command"] = " ".join(["tools/evaluate.py", *sys.argv[1:]])
+    if pool:
+        from odonetlab.evaluation.experiments import speed_block
+
+        res.doc["pooled"] = {"patterns": list(args.pool), "drives": pool,
+                             **speed_block([s for s in res.series if s.name in pool])}  # fmt: skip
     if args.split:
         from odonetlab.splits import load_splits
 
@@ -179,6 +185,17 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
             print(_models_line(models))
     _progress(f"speed evaluation of {len(drives)} drive(s) took {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def pool_names(patterns: list[str], names: list[str]) -> list[str]:
+    """The drives of ``--pool``: those whose names match one of ``patterns`` (shell wildcards);
+    a pattern that matches none of the drives to score is refused before the work starts."""
+    import fnmatch
+
+    for p in patterns:
+        if not any(fnmatch.fnmatchcase(n, p) for n in names):
+            raise ValueError(f"--pool {p!r} matches none of the {len(names)} drive(s) to score")
+    return [n for n in names if any(fnmatch.fnmatchcase(n, p) for p in patterns)]
 
 
 def cmd_outages(args: argparse.Namespace, drives: list[Drive]) -> int:
@@ -257,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("speed", help="speed errors against the reference speed (all GNSS used)")
     common(p)
+    p.add_argument("--pool", nargs="+", metavar="NAME", default=None,
+                   help="also the figures pooled over the drives matching these names or shell wildcards, e.g. "
+                   "the drives with clean RTK: --pool wid_trial02 wid_trial08 gnssimu_drive0708a 'kitti_*'")  # fmt: skip
     p.set_defaults(func=cmd_speed)
     p = sub.add_parser("outages", help="position error in mimic GNSS outages, three aiding modes")
     common(p)
@@ -294,6 +314,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for note in notes:
         _progress(f"split: {note}")
+    try:
+        args.pool_drives = pool_names(args.pool, [d.name for d in drives]) if getattr(args, "pool", None) else None
+    except ValueError as exc:
+        print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
+        return 2
     from odonetlab.evaluation.runner import EvaluationError
     from odonetd.params import ConfigError
 

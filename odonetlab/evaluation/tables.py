@@ -79,6 +79,10 @@ def speed_table(doc: Mapping[str, Any]) -> str:
             f"{d['name']:<22}{_f(d['bus_after_first_min']['rmse']):>9} {_pct(d.get('gnss_aided_share')):>7} "
             f"{_pct(d.get('fixes_used')):>7}  {t('level'):>6} {t('heading'):>7} {t('mounting_coarse'):>6} {t('mounting_fine'):>6}"
         )
+    pooled = doc.get("pooled")
+    if pooled:
+        lines.append(f"{'pooled':<22}{_f(pooled['bus_after_first_min']['rmse']):>9} {_pct(pooled.get('gnss_aided_share')):>7}"
+                     f"  ({len(pooled['drives'])} drives matching {' '.join(pooled['patterns'])})")  # fmt: skip
     return "\n".join(lines)
 
 

@@ -390,3 +390,24 @@ def test_per_drive_models_choice(tmp_path):
     assert got == {"a": (tmp_path / "lodo-a" / "odonet.onnx", "per-drive"), "b": (Path("dflt.onnx"), "default"),
                    "c": (Path("dflt.onnx"), "default")}  # fmt: skip
     assert per_drive_models(["a"], tmp_path, Path("d.onnx"), prefix="x-") == {"a": (Path("d.onnx"), "default")}
+
+
+def test_pool_gives_the_figures_of_the_matching_drives_alone(sim_drive, const_model, tmp_path):
+    """``--pool``: the figures pooled over the drives matching the names (here one of two copies
+    with a part of its reference removed, so the two differ) equal that drive's own; a pattern
+    matching no drive is refused before any replay."""
+    other = tmp_path / "sim_other"
+    shutil.copytree(sim_drive, other)
+    ref = other / "speed_ref.csv"
+    lines = ref.read_text().splitlines()
+    ref.write_text("\n".join(lines[: len(lines) // 2]) + "\n")
+    p = evaluate("speed", str(sim_drive), str(other), "--model", str(const_model), "--json", "--pool", "sim_o*")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    mine = next(d for d in doc["drives"] if d["name"] == "sim_other")
+    assert doc["pooled"]["drives"] == ["sim_other"] and doc["pooled"]["patterns"] == ["sim_o*"]
+    assert doc["pooled"]["raw"] == mine["raw"] and doc["pooled"]["bus_after_first_min"] == mine["bus_after_first_min"]
+    assert doc["overall"]["raw"] != mine["raw"]
+    p = evaluate("speed", str(sim_drive), "--model", str(const_model), "--pool", "kitti_*")
+    _assert_one_line_error(p, "--pool 'kitti_*' matches none of the 1 drive(s)")
+    assert "replaying" not in p.stderr
