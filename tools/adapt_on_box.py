@@ -24,7 +24,6 @@ No reference speed is used for the training. The mounting is the box's installat
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shutil
 import sys
@@ -34,56 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-
-from odonetd.config import config_from_mapping
-from odonetd.core import CoreSample, ProcessingCore, load_model
 from odonetd.data.drive import Drive, load_drive
-from odonetlab.evaluation.runner import lever_arms_from_meta
 from odonetd.io.drive_stream import drive_stream
-from odonetd.io.replay import replay_records
-from odonetlab.nav.mounting import estimate_mounting, gnss_velocity
-from odonetd.recorder import Record
-from odonetd.speed.labels import LabelStore
-
-FILES = ("odonet.onnx", "odonet.json", "odonet.pt")
-
-
-def box_config(drive: Drive, model_dir: Path, before_s: float, labels_dir: Path | None = None, wheel_line: bool = True):
-    """The box's config for this car: its installation (mounting from the driving before ``before_s``)."""
-    g, imu = drive.gnss, drive.imu
-    gi, ii = g.t_s < before_s, imu.t_s < before_s
-    v, _ = gnss_velocity(g.t_s[gi], g.llh_rad[gi], g.v_n[gi])
-    est = estimate_mounting(imu.t_s[ii], imu.omega_ib_b[ii], imu.f_ib_b[ii], g.t_s[gi], v, llh_gnss=g.llh_rad[gi])
-    nav = {"imu": {"sample_convention": "average"},
-           "mounting": {"euler_deg": np.degrees(est.euler_bv).tolist(), "status": "coarse"}}
-    antenna_v, wheel_v, _ = lever_arms_from_meta(drive.meta)  # what meta.yaml states, as the evaluation does
-    lever = {k: v.tolist() for k, v in (("gnss_antenna_v_m", antenna_v), ("wheel_point_v_m", wheel_v)) if v is not None}
-    if lever:
-        nav["lever_arms"] = lever
-    speed = {"model": {"onnx_path": str(model_dir / "odonet.onnx"), "card_path": str(model_dir / "odonet.json")},
-             "wheel_line": {"enabled": wheel_line}}
-    if labels_dir is not None:
-        speed["label_store"] = {"enabled": True, "directory": str(labels_dir), "dtype": "float32"}
-    return config_from_mapping({"nav": nav, "speed": speed, "output": {"interface": "virtual"}})
-
-
-def run_core(cfg, records, labels: LabelStore | None = None) -> tuple[list[CoreSample], ProcessingCore]:
-    samples: list[CoreSample] = []
-    core = ProcessingCore(cfg, load_model(cfg), labels=labels, on_sample=samples.append)
-    replay_records(core, (Record(r.source, r.t_rx, r.data) for r in records), lambda o: None)
-    return samples, core
-
-
-def harvest(drive: Drive, base: Path, until_s: float, mount_before_s: float, store_dir: Path) -> dict:
-    """Step 1: the first minutes through the core with the label store."""
-    records = drive_stream(drive)
-    rx0 = json.loads(records[0].data)["rx0_s"]
-    cfg = box_config(drive, base, mount_before_s, store_dir)
-    store = LabelStore(cfg.speed.label_store)
-    run_core(cfg, [r for r in records if r.source == "note" or r.t_rx - rx0 < until_s], store)
-    store.flush()
-    return dataclasses.asdict(store.counters)
+from odonetlab.training.on_box import box_config, finetune_copy, harvest, run_core
 
 
 def score_tail(drive: Drive, model_dir: Path, tail_s: float, mount_before_s: float, wheel_line: bool = True) -> dict:
@@ -122,7 +74,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     wl = args.wheel_line == "on"
-    from odonetlab.training import finetune as ft
 
     drive = load_drive(args.drive)
     t_tail = drive.t_span_s[1] - args.test_tail_s
@@ -141,16 +92,8 @@ def main(argv: list[str] | None = None) -> int:
             store_dir = work / f"labels-{mins:g}"
             counters = harvest(drive, args.base, until, t_tail - 1.0, store_dir)
             model_dir = work / f"model-{mins:g}"
-            model_dir.mkdir()
-            for f in FILES:
-                shutil.copy2(args.base / f, model_dir / f)
-            row = {"minutes": mins, "labels": counters}
-            try:
-                r = ft.finetune(store_dir, model_dir, log=lambda *a: None,
-                                command=f"tools/adapt_on_box.py --minutes {mins:g}")
-                row.update(written=r.written, holdout_old=round(r.old_rmse, 3), holdout_new=round(r.new_rmse, 3))
-            except ValueError as exc:
-                row.update(written=False, error=str(exc))
+            row = {"minutes": mins, "labels": counters,
+                   **finetune_copy(args.base, model_dir, store_dir, command=f"tools/adapt_on_box.py --minutes {mins:g}")}
             row["score"] = score_tail(drive, model_dir, args.test_tail_s, t_tail - 1.0, wl)
             row["seconds"] = round(time.monotonic() - t0, 1)
             report["after"].append(row)
