@@ -41,7 +41,6 @@ import hashlib
 import json
 import math
 import os
-import shlex
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -605,28 +604,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from odonetlab.studies.cli import output_dir, run_main
+
     ap = build_parser()
     args = ap.parse_args(argv)
-    out = args.out.resolve()
-    if out == pipeline.REPO / "models" or pipeline.REPO / "models" in out.parents:
-        ap.error(f"--out {args.out}: not under {pipeline.REPO / 'models'} (that folder holds the shipped model)")
+    out = output_dir(ap, args.out)
     outages = None if args.no_outages else OutageSpec(vehicles=tuple(args.outage_vehicles))
     try:
         cfg = StudyConfig(args.protocol, out, args.drives, tuple(args.seeds), args.epochs, args.threads, tuple(args.only), outages)
     except LeaveOutError as exc:
         ap.error(str(exc))
-    import logging
-
-    logging.basicConfig(level=logging.ERROR, stream=sys.stderr)  # the core's state-change lines only with errors
-    log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    command = "python tools/odonet_leave_out.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-    from odonetd.data.drive import DriveError
-    from odonetlab.splits import SplitError
-
-    try:
-        report = run_study(cfg, command.strip(), log)
-    except (LeaveOutError, SplitError, DriveError) as exc:
-        print(f"odonet_leave_out.py: {exc}", file=sys.stderr)
-        return 2
-    print(markdown_table(report), end="")
-    return 0
+    return run_main("odonet_leave_out.py", argv, args.quiet, lambda command, log: run_study(cfg, command, log), markdown_table,
+                    (LeaveOutError,))  # fmt: skip
