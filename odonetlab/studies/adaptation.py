@@ -64,7 +64,7 @@ from odonetd.speed.cleaning import SAMPLE_RATE_HZ
 from odonetlab.evaluation.tables import jsonable
 from odonetlab.splits import Splits, load_splits
 from odonetlab.studies.cli import ProgressFn
-from odonetlab.studies.leave_out import _fmt, save_series, sha256_of, speed_summary, spread
+from odonetlab.studies.leave_out import _fmt, bins_of_runs, save_series, sha256_of, speed_summary, spread
 from odonetlab.training import pipeline
 
 VEHICLES = ("wid", "gnssimu", "kitti")
@@ -362,13 +362,15 @@ def run_vehicle_seed(cfg: StudyConfig, plan: VehiclePlan, seed: int, drives: Map
     harvest = do_harvest(plan, drives, base, vdir, max(cfg.minutes), log)
     before = do_score(plan, drives, base / "odonet.onnx", vdir / "m0", log)
     log(f"{plan.vehicle} seed {seed} before adaptation: raw {before['speed']['raw_rmse']:.3f} m/s")
-    points = [{"minutes": 0, "available": True, "score": before}]
+    points = [{"minutes": 0, "available": True, "score": before, "series_dir": str(vdir / "m0")}]
     for m in cfg.minutes:
         ft = do_finetune(cfg, seed, m, base, vdir, harvest, command, log)
         point: dict[str, Any] = {"minutes": m, **{k: v for k, v in ft.items() if k != "key"}}
         if ft.get("available"):
             onnx = vdir / f"m{m}" / "model" / "odonet.onnx"
             point["score"] = do_score(plan, drives, onnx, vdir / f"m{m}", log, reuse=before)
+            reused = not (vdir / f"m{m}" / "series.npz").is_file()  # the base model's score: its series
+            point["series_dir"] = str(vdir / ("m0" if reused else f"m{m}"))
             log(f"{plan.vehicle} seed {seed} after {m} min: raw {point['score']['speed']['raw_rmse']:.3f} m/s")
         else:
             log(f"{plan.vehicle} seed {seed} {m} min: not available ({ft['reason']})")
@@ -393,6 +395,7 @@ def aggregate(runs: Sequence[Mapping[str, Any]], minutes: Sequence[int]) -> list
                                "reasons": sorted({p["reason"] for p in pts if not p.get("available")})}  # fmt: skip
         for f in FIELDS:
             row[f] = spread(p["score"]["speed"][f] for p in ok)
+        row["bins_raw"] = bins_of_runs([{"model_dir": p["series_dir"]} for p in ok if p.get("series_dir")])
         if m:
             row["holdout_old"] = spread(p.get("holdout_old") for p in ok)
             row["holdout_new"] = spread(p.get("holdout_new") for p in ok)
@@ -445,6 +448,15 @@ def markdown_table(report: Mapping[str, Any]) -> str:
             wr = "-" if not a["minutes"] else f"{a['written']} of {a['seeds']}"
             lines.append(f"| {v['vehicle']} | {a['minutes']} | {a['seeds']} | {wr} | {ho} | {_fmt(a['raw_rmse'])} "
                          f"| {_fmt(a['filtered_rmse'])} | {_fmt(a['bus_rmse'])} |")  # fmt: skip
+    binned = [(v, a) for v in report["vehicles"] for a in v["aggregate"] or [] if a["seeds"] and a.get("bins_raw")]
+    if binned:
+        bins = binned[0][1]["bins_raw"]
+        lines += ["", "Raw network by reference speed on the scored set (m/s): signed mean error (bias) mean [min-max] over "
+                  "seeds; RMSE mean; samples", "", "| vehicle | minutes | " + " | ".join(f"{b['lo']:g}-{b['hi']:g} m/s" for b in bins) + " |",
+                  "|" + " --- |" * (len(bins) + 2)]  # fmt: skip
+        for v, a in binned:
+            cells = [f"{_fmt(b['bias'])}; {_fmt({**b['rmse'], 'n': 1})}; {b['n']}" if b["n"] else "-" for b in a["bins_raw"]]
+            lines.append(f"| {v['vehicle']} | {a['minutes']} | " + " | ".join(cells) + " |")
     if report["smoke"]:
         notes.append(f"- SMOKE RUN: fine-tunes of {report['finetune_epochs']} epochs, not FINETUNE's")
     return "\n".join(lines + ([""] + notes if notes else [])) + "\n"
