@@ -139,8 +139,9 @@ def plan_vehicle(splits: Splits, vehicle: str, spans: Mapping[str, tuple[float, 
             scored.append(Span(e.drive, max(t0, t_first), t1))
     for a in adapt.values():
         if a.t0_s > spans[a.drive][0]:
-            raise AdaptStudyError(f"{splits.path}: vehicles.{vehicle}: the adaptation part of {a.drive} starts "
-                                  f"{a.t0_s - spans[a.drive][0]:.1f} s after the drive's start; the box drives it from its start")  # fmt: skip
+            late = a.t0_s - spans[a.drive][0]
+            raise AdaptStudyError(f"{splits.path}: vehicles.{vehicle}: the adaptation part of {a.drive} starts {late:.1f} s "
+                                  "after the drive's start; the box drives it from its start")
         for s in scored:
             if a.overlaps(s):
                 raise AdaptStudyError(f"{splits.path}: vehicles.{vehicle}: {a.drive} [{a.t0_s:.1f}, {a.t1_s:.1f}] s is both "
@@ -209,7 +210,8 @@ def base_model(cfg: StudyConfig, vehicle: str, seed: int, splits: Splits) -> Pat
         raise AdaptStudyError(f"{d / 'odonet.json'}: field 'training.drives' is empty: cannot check the model never saw {vehicle}")
     seen = sorted(n for n in names if n in splits.drives() and splits.vehicle_of(n) == vehicle)
     if seen:
-        raise AdaptStudyError(f"{d / 'odonet.json'}: field 'training.drives' lists {', '.join(seen)} of {vehicle}: not a leave-{vehicle}-out model")
+        raise AdaptStudyError(f"{d / 'odonet.json'}: field 'training.drives' lists {', '.join(seen)} of {vehicle}: "
+                              f"not a leave-{vehicle}-out model")
     cseed = (tr.get("config") or {}).get("seed")
     if cseed is not None and cseed != seed:
         raise AdaptStudyError(f"{d / 'odonet.json'}: field 'training.config.seed' is {cseed!r}, this run needs {seed}")
@@ -291,7 +293,9 @@ def do_finetune(cfg: StudyConfig, seed: int, minutes: int, base: Path, vdir: Pat
     mdir = vdir / f"m{minutes}"
     chunks = (full_chunks(vdir / "labels") if (vdir / "labels").is_dir() else [])[: round(minutes / minutes_per_chunk())]
     if len(chunks) * minutes_per_chunk() < minutes:
-        return {"available": False, "reason": f"the car's driving gave {harvest.get('minutes_available', 0):g} min of labels"}
+        kept_min = harvest.get("kept", 0) / (60.0 * SAMPLE_RATE_HZ)
+        return {"available": False, "reason": f"the car's driving gave {kept_min:.1f} min of labels "
+                f"({harvest.get('minutes_available', 0):g} whole)"}  # fmt: skip
     ft_cfg = cfg.finetune_config(seed)
     key = {"format": FORMAT, "base_onnx_sha256": sha256_of(base / "odonet.onnx"),
            "chunks": [{"file": p.name, "sha256": sha256_of(p)} for p in chunks], "config": ft_cfg.to_dict()}  # fmt: skip
@@ -317,7 +321,8 @@ def do_finetune(cfg: StudyConfig, seed: int, minutes: int, base: Path, vdir: Pat
     _write_json(path, doc)
     log(f"{vdir.name} seed {seed} {minutes} min: {len(data)} labelled samples; "
         + (f"written (held-back {row['holdout_old']:.3f} -> {row['holdout_new']:.3f} m/s)" if row.get("written")
-           else "unchanged: " + row.get("error", f"refused by the held-back check ({row.get('holdout_old')} -> {row.get('holdout_new')} m/s)"))
+           else "unchanged: " + row.get("error", f"refused by the held-back check ({row.get('holdout_old')} -> "
+                                                 f"{row.get('holdout_new')} m/s)"))
         + f" ({doc['seconds']:.0f} s)")  # fmt: skip
     return doc
 
@@ -407,7 +412,11 @@ def build_report(cfg: StudyConfig, plans: Mapping[str, VehiclePlan], runs: Seque
     vehicles = []
     for v, plan in plans.items():
         mine = sorted((r for r in runs if r["vehicle"] == v), key=lambda r: r["seed"])
+        driven = [[d for d in r["harvest"]["drives"] if "counters" in d] for r in mine]
         vehicles.append({"vehicle": v, "plan": plan.to_dict(),
+                         "driven_drives": spread(len(ds) for ds in driven),
+                         "driven_recorded_min": spread(sum(d["span_s"][1] - d["span_s"][0] for d in ds) / 60.0 for ds in driven),
+                         "labelled_min": spread(r["harvest"]["kept"] / (60.0 * SAMPLE_RATE_HZ) for r in mine),
                          "adapt_recorded_min": sum(s.t1_s - s.t0_s for s in plan.adapt) / 60.0,
                          "scored_min": sum(s.t1_s - s.t0_s for s in plan.scored) / 60.0,
                          "runs": mine, "aggregate": aggregate(mine, cfg.minutes) if mine else None})  # fmt: skip
@@ -419,10 +428,16 @@ def build_report(cfg: StudyConfig, plans: Mapping[str, VehiclePlan], runs: Seque
     })  # fmt: skip
 
 
+def _fmt1(s: Mapping[str, Any], digits: int) -> str:
+    """A spread as one number where every seed gave the same (at the digits shown), else mean [min-max]."""
+    same = s.get("n") and f"{s['min']:.{digits}f}" == f"{s['max']:.{digits}f}"
+    return f"{s['mean']:.{digits}f}" if same else _fmt(s, digits=digits)
+
+
 def markdown_table(report: Mapping[str, Any]) -> str:
     """The raw RMSE per vehicle per M (mean [min-max] over seeds), then every figure per vehicle and M."""
     ms = [0, *report["minutes"]]
-    head = "| vehicle | adapted on (recorded) | scored | " + " | ".join("before" if m == 0 else f"{m} min" for m in ms) + " |"
+    head = "| vehicle | driven while learning: drives of the pool, recorded min, labelled min | scored | " + " | ".join("before" if m == 0 else f"{m} min" for m in ms) + " |"
     lines = ["Raw network speed RMSE on the scored set (m/s), mean [min-max] over seeds; n/a: the car's "
              "driving gave fewer labelled minutes", "", head, "|" + " --- |" * (len(ms) + 3)]  # fmt: skip
     for v in report["vehicles"]:
@@ -434,7 +449,8 @@ def markdown_table(report: Mapping[str, Any]) -> str:
                 cells.append("n/a")
             else:
                 cells.append(_fmt(a["raw_rmse"]) + ("" if a["seeds"] == a["of"] else f" ({a['seeds']} of {a['of']} seeds)"))
-        lines.append(f"| {v['vehicle']} | {len(v['plan']['adapt'])} drive(s), {v['adapt_recorded_min']:.1f} min "
+        lines.append(f"| {v['vehicle']} | {_fmt1(v['driven_drives'], 0)} of {len(v['plan']['adapt'])}, "
+                     f"{_fmt1(v['driven_recorded_min'], 1)} of {v['adapt_recorded_min']:.1f}, {_fmt1(v['labelled_min'], 1)} "
                      f"| {len(v['plan']['scored'])} drive(s), {v['scored_min']:.1f} min | " + " | ".join(cells) + " |")  # fmt: skip
     lines += ["", "| vehicle | minutes | seeds | fine-tunes written | held-back RMSE old -> new m/s | raw RMSE m/s "
               "| filtered RMSE m/s | bus RMSE m/s |", "|" + " --- |" * 8]  # fmt: skip
@@ -451,9 +467,9 @@ def markdown_table(report: Mapping[str, Any]) -> str:
     binned = [(v, a) for v in report["vehicles"] for a in v["aggregate"] or [] if a["seeds"] and a.get("bins_raw")]
     if binned:
         bins = binned[0][1]["bins_raw"]
+        head = "| vehicle | minutes | " + " | ".join(f"{b['lo']:g}-{b['hi']:g} m/s" for b in bins) + " |"
         lines += ["", "Raw network by reference speed on the scored set (m/s): signed mean error (bias) mean [min-max] over "
-                  "seeds; RMSE mean; samples", "", "| vehicle | minutes | " + " | ".join(f"{b['lo']:g}-{b['hi']:g} m/s" for b in bins) + " |",
-                  "|" + " --- |" * (len(bins) + 2)]  # fmt: skip
+                  "seeds; RMSE mean; samples", "", head, "|" + " --- |" * (len(bins) + 2)]  # fmt: skip
         for v, a in binned:
             cells = [f"{_fmt(b['bias'])}; {_fmt({**b['rmse'], 'n': 1})}; {b['n']}" if b["n"] else "-" for b in a["bins_raw"]]
             lines.append(f"| {v['vehicle']} | {a['minutes']} | " + " | ".join(cells) + " |")
