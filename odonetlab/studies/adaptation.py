@@ -571,16 +571,13 @@ def run_study(cfg: StudyConfig, command: str, log: ProgressFn = lambda m: print(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="odonet_adapt_study.py", description=__doc__.split("\n")[0])
+    from odonetlab.studies.cli import study_parser
+
+    ap = study_parser("odonet_adapt_study.py", __doc__.split("\n")[0], "output folder (not models/)")
     ap.add_argument("--lovo", type=Path, required=True, help="the leave-out study's --out (holding lovo/seedS/VEHICLE)")
-    ap.add_argument("--out", type=Path, required=True, help="output folder (not models/)")
-    ap.add_argument("--drives", type=Path, default=pipeline.DEFAULT_DRIVES, help="folder of drive folders")
     ap.add_argument("--vehicles", nargs="+", default=list(VEHICLES))
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--minutes", type=int, nargs="+", default=list(MINUTES), help="minutes of labelled driving to adapt on")
     ap.add_argument("--epochs", type=int, default=None, help="fine-tune epochs: finetune's FINETUNE unless a smoke run")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return ap
 
 

@@ -15,6 +15,17 @@ from odonetlab.training import pipeline
 ProgressFn = Callable[[str], None]
 
 
+def study_parser(prog: str, description: str, out_help: str) -> argparse.ArgumentParser:
+    """A study's parser with the options every study takes: --out, --drives, --seeds, --threads, --quiet."""
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--out", type=Path, required=True, help=out_help)
+    ap.add_argument("--drives", type=Path, default=pipeline.DEFAULT_DRIVES, help="folder of drive folders")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    return ap
+
+
 def output_dir(ap: argparse.ArgumentParser, out: Path) -> Path:
     """``--out`` resolved; an error of ``ap`` under ``models/`` (that folder holds the shipped model)."""
     resolved = out.resolve()

@@ -588,18 +588,15 @@ def run_study(cfg: StudyConfig, command: str, log: ProgressFn = lambda m: print(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="odonet_leave_out.py", description=__doc__.split("\n")[0])
+    from odonetlab.studies.cli import study_parser
+
+    ap = study_parser("odonet_leave_out.py", __doc__.split("\n")[0], "output folder (models and figures; not models/)")
     ap.add_argument("--protocol", required=True, choices=PROTOCOLS)
-    ap.add_argument("--out", type=Path, required=True, help="output folder (models and figures; not models/)")
-    ap.add_argument("--drives", type=Path, default=pipeline.DEFAULT_DRIVES, help="folder of drive folders")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--only", nargs="+", default=[], metavar="VEHICLE[/FOLD]", help="run these folds only (e.g. wid, kitti/0926)")
     ap.add_argument("--epochs", type=int, default=pipeline.DEFAULT_TRAIN.epochs, help="the recipe's unless a smoke run")
-    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--outage-vehicles", nargs="*", default=list(OUTAGE_VEHICLES),
                     help=f"vehicles whose folds also run 60 s outages every 180 s (default {' '.join(OUTAGE_VEHICLES)})")
     ap.add_argument("--no-outages", action="store_true", help="speed only")
-    ap.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return ap
 
 
