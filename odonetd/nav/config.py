@@ -199,6 +199,15 @@ class ZuptConfig:
         unit="s",
         doc="time between ZUPT/ZARU updates (0: every sample); ZARU uses the mean rate over it",
     )
+    gnss_moving_speed_mps: float = param(
+        1.0,
+        lo=0.1,
+        hi=10.0,
+        unit="m/s",
+        doc="the network's standstill flag is not used while a fix of the last second has a GNSS speed above "
+        "this (counted zupt_refused_gnss_moving): well above the speed noise of a receiver at rest, below any "
+        "driving",
+    )
 
 
 @dataclass(frozen=True)
@@ -233,10 +242,12 @@ class GatingConfig:
         doc="after a glitch, fixes are left out at most this long; then gated (and soft-used) again",
     )
     inflate_kinds: tuple[str, ...] = param(
-        ("wheel_odo", "wheel_line"),
-        doc="update kinds whose run of soft_after rejections means the FILTER is off (a real wheel odometer): "
-        "the next one grows the velocity variances until its NIS is just below the gate and is "
-        "then used with its own variance (inflating R instead gives a gain near zero: a lock-out); counted",
+        ("wheel_odo", "wheel_line", "gnss"),
+        doc="update kinds whose run of soft_after rejections means the FILTER is off (a real wheel odometer; "
+        "consistent fixes, the glitch check having passed them): the next one grows the variance of what it "
+        "measures (a speed the velocity, a fix its position axis) until its NIS is just below the gate and is "
+        "then used with its own variance (inflating R instead gives a gain near zero: a lock-out); counted "
+        "gate_inflations",
     )
     inflate_at_once_kinds: tuple[str, ...] = param(
         ("wheel_line",),

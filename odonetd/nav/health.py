@@ -16,7 +16,7 @@ INPUT_COUNTERS = (
     "imu_out_of_order",  # IMU time not after the previous sample (skipped)
     "imu_gaps",  # gap longer than imu.max_gap_s (not integrated across)
     "gnss_bad",  # non-finite position (skipped)
-    "gate_inflations",  # lock-out escapes: covariance grown after gating.soft_after rejections (gating.inflate_kinds)
+    "gate_inflations",  # lock-out escapes: covariance grown after gating.soft_after rejections (gating.inflate_kinds: a real wheel odometer, GNSS)
     "gnss_fix_type_refused",  # fix type not allowed
     "gnss_sd_too_large",  # reported (or fallback) std above gnss.max_sd_m
     "gnss_sd_fallback",  # fix without std, configured fallback used
@@ -34,6 +34,7 @@ INPUT_COUNTERS = (
     "imu_noise_raised",  # the process noise raised to the IMU noise measured at a standstill (odonetd.nav.imu_noise)
     "pseudo_odo_refused_in_outage",  # the network's recent error too large to use it in this outage
     "zupt_refused_in_outage",  # a standstill flagged by the network not used: the network is refused in this outage
+    "zupt_refused_gnss_moving",  # a standstill flagged by the network not used: GNSS measures the car moving
     "pseudo_odo_outage_sd_raised",  # an outage's network error std raised to its measured RMS (odometer.outage_error_from_recent)
     "mounting_found",  # the search concluded (the rotation set, status coarse)
     "mounting_prior_disagrees",  # ... more than nav.mounting.prior_tolerance_deg from the installer's axes

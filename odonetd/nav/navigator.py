@@ -175,7 +175,8 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
     def set_stationary(self, t_s: float, stationary: bool, source: StandstillSource = "detector") -> None:
         """From a zero-velocity detector: ZUPT and ZARU are applied while stationary. ``source``
         ``"pseudo"`` says the flag is the network's own (its zero-velocity output): it is then not
-        used where the network is refused (:meth:`_standstill_in_use`)."""
+        used while GNSS measures the car moving, nor where the network is refused in an outage
+        (:meth:`_standstill_in_use`)."""
         if source not in ("detector", "pseudo"):
             raise ValueError(f"set_stationary: source {source!r} is not 'detector' or 'pseudo'")
         self._push(float(t_s), "stationary", (bool(stationary), source))

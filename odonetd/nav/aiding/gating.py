@@ -4,7 +4,10 @@ Every update goes through :meth:`Gating._update`: a component whose normalised i
 is above the gate (``gating.nis_threshold``; ``gating.gnss_nis_threshold`` for GNSS, 5 sigma as
 PX4 EKF2's GPS gate) is refused. A run of ``gating.soft_after`` rejections of one component says
 the filter, not the sensor, is off: the component is then soft-used, or (``gating.inflate_kinds``)
-the velocity variances are grown until it fits the gate. The consistency monitor
+the variance of what it measures is grown until it fits the gate: the velocity for a speed, the
+position axis for a GNSS fix (consistent fixes the position has left: the glitch check of
+:mod:`odonetd.nav.aiding.gnss` leaves a fix that steps out before it reaches the gate). The
+consistency monitor
 (:mod:`odonetd.nav.integrity`) watches the NIS of GNSS and NHC; an alarm inflates the velocity,
 attitude and gyro bias variances (Groves 2013, 17.3.3).
 """
@@ -60,10 +63,10 @@ class Gating:
             soft, inflate = np.ones(len(y), dtype=bool), True
         if soft is not None and no_soft is not None:
             soft = soft & ~no_soft
-        if soft is not None and soft.any() and inflate:
-            self._inflate_for(y, H, r, soft, held)
-            soft = None  # the components now fit the gate with their own variance
         gate = self._gate_gnss if kind == "gnss" else self._gate
+        if soft is not None and soft.any() and inflate:
+            self._inflate_for(kind, y, H, r, soft, gate)
+            soft = None  # the components now fit the gate with their own variance
         dx, nis, acc = self._ekf.update(y, H, r, gate, held, soft)
         n_acc = int(acc.sum())
         self._last_dx = dx
@@ -107,16 +110,21 @@ class Gating:
         self._ekf.add_noise(np.maximum(target - np.diag(self._ekf.P), 0.0))
         self._health.count("integrity_inflations")
 
-    def _inflate_for(self, y: Array, H: Array, r: Array, rows: Array, held: Array | None) -> None:
-        """Lock-out escape: for each of ``rows`` over the gate, grow the velocity variances (only
-        those: attitude, biases and mounting keep theirs) until its NIS is just below the gate."""
+    def _inflate_for(self, kind: str, y: Array, H: Array, r: Array, rows: Array, gate: float) -> None:
+        """Lock-out escape: for each of ``rows`` over the gate, grow the variances of the states the
+        row measures directly until its NIS is just below the gate: the velocity for a speed, the
+        fix's own position axis for a GNSS fix (the other states keep theirs)."""
         P = self._ekf.P
         for i in np.flatnonzero(rows):
-            hv = H[i, ekf.VEL]
-            w = float(hv @ hv)
-            need = y[i] * y[i] / (0.99 * self._gate) - float(H[i] @ P @ H[i]) - r[i]
-            if need > 0.0 and w > 0.0:
-                var = np.zeros(ekf.N)
-                var[ekf.VEL] = need / w
+            need = y[i] * y[i] / (0.99 * gate) - float(H[i] @ P @ H[i]) - r[i]
+            var = np.zeros(ekf.N)
+            if kind == "gnss":
+                hp = H[i, ekf.POS]
+                var[ekf.POS] = need * hp * hp / max(float(hp @ hp), 1e-12) ** 2
+            else:
+                hv = H[i, ekf.VEL]
+                w = float(hv @ hv)
+                var[ekf.VEL] = need / w if w > 0.0 else 0.0
+            if need > 0.0 and var.any():
                 self._ekf.add_noise(var)
                 self._health.count("gate_inflations")

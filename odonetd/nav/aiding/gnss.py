@@ -208,6 +208,11 @@ class GnssAiding:
         gs = self._gnss_speed
         return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] < self.cfg.init.static_speed_mps
 
+    def _moving_by_gnss(self) -> bool:
+        """GNSS speed, within the last second, above ``zupt.gnss_moving_speed_mps``."""
+        gs = self._gnss_speed
+        return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] > self.cfg.zupt.gnss_moving_speed_mps
+
     def _gnss_recent(self) -> bool:
         """A GNSS fix used within ``odometer.hold_after_gnss_s``: the odometer calibration is estimated."""
         return self._state.t_s - self._t_last_gnss <= self.cfg.odometer.hold_after_gnss_s

@@ -1,0 +1,65 @@
+"""A filter whose own states went wrong must take the consistent fixes back, not refuse them.
+
+The simulated urban loop (consumer MEMS, RTK at 5 Hz, the mounting and lever arms known): for 2 s
+the accelerometer reads 0.5 m/s^2 too much along the car (a shock, a sensor glitch). The filter
+integrates it into a velocity error of about a metre per second, and the 5-sigma GNSS gate then
+refuses the fixes, which are right. A run of ``gating.soft_after`` rejections of consistent fixes
+(no step between them: the glitch check passes them) says the filter is off: with ``gnss`` in
+``gating.inflate_kinds`` (the default) the position variance of the refused axis is grown until
+the fix fits the gate, so the position stays at the fixes (counted ``gate_inflations``) while the
+velocity error decays at the filter's own pace. Without it (``inflate_kinds`` of the wheel
+odometer only) the position walks away from the fixes until the reset to GNSS after
+``gating.gnss_reset_after_s``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from odonetd.nav import earth
+from odonetd.nav.config import GatingConfig
+from odonetd.nav.navigator import Navigator
+from odonetd.sim import GnssConfig, ImuErrors, simulate
+
+from nav_simrun import config_for
+
+FAULT_S = (120.0, 122.0)
+AFTER_S = 15.0
+
+
+def _after_fault(inflate_kinds: tuple[str, ...]) -> tuple[float, dict[str, int]]:
+    """(largest horizontal position error in the AFTER_S seconds after the fault, the counters)."""
+    res = simulate("urban_loop", ImuErrors.consumer_mems(), GnssConfig(), mounting=np.radians([0.0, 2.0, -3.0]),
+                   rate_hz=50.0, seed=5)  # fmt: skip
+    nav = Navigator(config_for(res, status="fine", gating=GatingConfig(inflate_kinds=inflate_kinds)))
+    t, W, F, v = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b.copy(), res.truth.speed_mps
+    fault = (t >= FAULT_S[0]) & (t < FAULT_S[1])
+    assert v[fault].min() > 1.0  # driving through the fault
+    F[fault, 0] += 0.5 * np.sign(res.C_bv[0, 0])  # along the car's forward axis in the body frame
+    gi = 0
+    worst = 0.0
+    for k in range(t.size):
+        while gi < len(res.gnss) and res.gnss[gi].t_s <= t[k]:
+            nav.add_gnss(res.gnss[gi])
+            gi += 1
+        nav.set_stationary(t[k], bool(v[k] < 0.01))
+        nav.add_imu(t[k], W[k], F[k])
+        if FAULT_S[1] <= t[k] < FAULT_S[1] + AFTER_S:
+            e = earth.llh_to_ned(nav.solution.llh, res.truth.llh[k])
+            worst = max(worst, float(np.hypot(e[0], e[1])))
+        elif t[k] >= FAULT_S[1] + AFTER_S:
+            break
+    return worst, nav.health.counters
+
+
+def test_consistent_fixes_keep_the_position_after_the_filter_went_wrong():
+    with_escape, c = _after_fault(GatingConfig().inflate_kinds)
+    without, c0 = _after_fault(("wheel_odo", "wheel_line"))
+    print(f"\nlargest position error in the {AFTER_S:.0f} s after the fault: {with_escape:.2f} m with the escape "
+          f"({c['gate_inflations']} inflations, {c['gnss_resets']} resets), {without:.2f} m without "
+          f"({c0['gate_inflations']} inflations, {c0['gnss_resets']} resets)")
+    assert "gnss" in GatingConfig().inflate_kinds
+    assert c["gate_inflations"] >= 1 and c["gnss_resets"] == 0
+    assert c0["gate_inflations"] == 0 and c0["gnss_resets"] >= 1
+    assert with_escape <= 1.5
+    assert without >= 3.0
