@@ -242,12 +242,21 @@ class GatingConfig:
         doc="after a glitch, fixes are left out at most this long; then gated (and soft-used) again",
     )
     inflate_kinds: tuple[str, ...] = param(
-        ("wheel_odo", "wheel_line", "gnss"),
-        doc="update kinds whose run of soft_after rejections means the FILTER is off (a real wheel odometer; "
-        "consistent fixes, the glitch check having passed them): the next one grows the variance of what it "
-        "measures (a speed the velocity, a fix its position axis) until its NIS is just below the gate and is "
-        "then used with its own variance (inflating R instead gives a gain near zero: a lock-out); counted "
-        "gate_inflations",
+        ("wheel_odo", "wheel_line"),
+        doc="update kinds whose run of soft_after rejections means the FILTER is off (a real wheel odometer): "
+        "the next one grows the variance of what it measures (a speed the velocity, a fix its position axis) "
+        "until its NIS is just below the gate and is then used with its own variance (inflating R instead "
+        "gives a gain near zero: a lock-out); counted gate_inflations. 'gnss' may be added: a run of rejected "
+        "fixes that follows no glitch and began inside gnss_escape_onset_nis is then taken back (off by "
+        "default: on a validation drive whose GNSS jumps it kept the filter locked out into an outage)",
+    )
+    gnss_escape_onset_nis: float = param(
+        100.0,
+        lo=1.0,
+        hi=1e9,
+        doc="with 'gnss' in inflate_kinds, its lock-out escape takes a run of rejections only where its first one "
+        "had a NIS below this (100: 10 sigma, twice the GNSS gate's): a filter drifting from consistent fixes "
+        "leaves the gate gradually, a receiver's jump at once",
     )
     inflate_at_once_kinds: tuple[str, ...] = param(
         ("wheel_line",),

@@ -38,35 +38,53 @@ class Gating:
         self._inflate_kinds = frozenset(g.inflate_kinds)
         self._inflate_at_once = frozenset(g.inflate_at_once_kinds)
         self._streaks: dict[str, Array] = {}  # consecutive rejections per update kind and component
+        self._onset_nis: dict[str, Array] = {}  # the NIS of each streak's first rejection
+        self._gnss_escape_onset = g.gnss_escape_onset_nis
         self._last_dx: Array | None = None
         self._last_nis: Array | None = None
         self._integrity = IntegrityMonitor(cfg.integrity) if cfg.integrity.enabled else None
         self._integrity_failed = False
 
     def _update(
-        self, kind: str, y: Array, H: Array, r: Array, no_soft: Array | None = None, held: Array | None = None
+        self,
+        kind: str,
+        y: Array,
+        H: Array,
+        r: Array,
+        no_soft: Array | None = None,
+        held: Array | None = None,
+        escape: bool = True,
     ) -> Array:
         """Gated update and feedback; returns the accepted-component mask (soft-used ones False).
 
         ``no_soft`` marks components that must not be soft-used even after a run of rejections;
-        ``held`` replaces the situation's held-state mask (:meth:`_held`) for this update.
+        ``held`` replaces the situation's held-state mask (:meth:`_held`) for this update;
+        ``escape`` False: a run of rejections is soft-used only, never escaped by
+        ``gating.inflate_kinds`` (the sensor, not the filter, is known to be off).
         """
         if held is None:
             held, _ = self._held()
         streak = self._streaks.get(kind)
         if streak is None or len(streak) != len(y):
             streak = self._streaks[kind] = np.zeros(len(y), dtype=int)
+            self._onset_nis[kind] = np.zeros(len(y))
+        onset = self._onset_nis[kind]
         # components rejected soft_after times in a row may be soft-used (None: none of them)
         soft = streak >= self._soft_after if self._soft_after > 0 and streak.max() >= self._soft_after else None
-        inflate = kind in self._inflate_kinds
+        inflate = escape and kind in self._inflate_kinds
         if kind in self._inflate_at_once:  # validated before it came: a rejection says the filter is off
             soft, inflate = np.ones(len(y), dtype=bool), True
         if soft is not None and no_soft is not None:
             soft = soft & ~no_soft
         gate = self._gate_gnss if kind == "gnss" else self._gate
         if soft is not None and soft.any() and inflate:
-            self._inflate_for(kind, y, H, r, soft, gate)
-            soft = None  # the components now fit the gate with their own variance
+            # a drifting filter leaves the gate gradually; a fix that left it at once is a receiver's
+            # jump (after a gap the glitch check does not see across): soft use only
+            rows = soft if kind != "gnss" else soft & (onset <= self._gnss_escape_onset)
+            if rows.any():
+                self._inflate_for(kind, y, H, r, rows, gate)
+                soft = soft & ~rows  # the inflated components now fit the gate with their own variance
+                soft = soft if soft.any() else None
         dx, nis, acc = self._ekf.update(y, H, r, gate, held, soft)
         n_acc = int(acc.sum())
         self._last_dx = dx
@@ -80,6 +98,8 @@ class Gating:
             streak += 1
             streak[acc] = 0
             n_soft = 0
+        started = streak == 1
+        onset[started] = nis[started]
         self._health.record(kind, self._state.t_s, float(nis.max()), gate, len(y), n_acc, n_soft)
         if dx is not None:
             self._feedback(dx)

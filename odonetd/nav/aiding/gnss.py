@@ -55,6 +55,7 @@ class GnssAiding:
         self._gnss_prev: tuple[float, Array] | None = None  # (t, a-posteriori innovation) of the last fix
         self._gnss_glitch = False  # fixes are left out until the innovation is back in the gate
         self._gnss_glitch_t = -math.inf
+        self._gnss_step_in_run = False  # a glitch since the last fix taken whole: no lock-out escape (gating.py)
         self._t_last_gnss = -math.inf  # last fix used
         self._t_last_fix_ok = -math.inf  # last fix that could be used (see _gnss_arriving)
         self._gnss_reject_since: float | None = None
@@ -164,6 +165,7 @@ class GnssAiding:
                 self._health.count("gnss_steps")
                 self._gnss_glitch_t = fix.t_s
             self._gnss_glitch = True
+            self._gnss_step_in_run = True
         if self._gnss_glitch:
             S = (H @ self._ekf.P * H).sum(axis=1) + r
             nis = y * y / S
@@ -174,7 +176,9 @@ class GnssAiding:
             self._health.record("gnss", st.t_s, float(nis.max()), self._gate_gnss, 3, 0)
             self._gnss_prev = (fix.t_s, y)
         else:
-            accepted = self._update("gnss", y, H, r)
+            # the rejections that follow a glitch are of a receiver that jumped, not of a filter that
+            # drifted: soft use only, no lock-out escape, until a fix is taken whole again
+            accepted = self._update("gnss", y, H, r, escape=not self._gnss_step_in_run)
             dx = self._last_dx
             self._gnss_prev = (fix.t_s, y - (H @ dx if dx is not None else 0.0))
         if self._integrity is not None:
@@ -188,6 +192,7 @@ class GnssAiding:
                 self._search_step()
         if accepted.all():
             self._gnss_reject_since = None
+            self._gnss_step_in_run = False
         elif self._gnss_reject_since is None:
             self._gnss_reject_since = fix.t_s
         elif fix.t_s - self._gnss_reject_since >= self._gnss_reset_after():
