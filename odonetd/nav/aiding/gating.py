@@ -98,8 +98,9 @@ class Gating:
             streak += 1
             streak[acc] = 0
             n_soft = 0
-        started = streak == 1
-        onset[started] = nis[started]
+        if kind == "gnss":  # the escape's onset test (5 Hz; nothing for the 50 Hz kinds)
+            started = streak == 1
+            onset[started] = nis[started]
         self._health.record(kind, self._state.t_s, float(nis.max()), gate, len(y), n_acc, n_soft)
         if dx is not None:
             self._feedback(dx)

@@ -208,15 +208,20 @@ class GnssAiding:
             after = min(after, self.cfg.integrity.reset_after_s)
         return after
 
+    def _recent_gnss_speed(self) -> float | None:
+        """The GNSS speed of a fix within the last second (None: none that recent)."""
+        gs = self._gnss_speed
+        return gs[1] if gs is not None and self._state.t_s - gs[0] < 1.0 else None
+
     def _static_by_gnss(self) -> bool:
         """GNSS speed, within the last second, below ``init.static_speed_mps``."""
-        gs = self._gnss_speed
-        return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] < self.cfg.init.static_speed_mps
+        v = self._recent_gnss_speed()
+        return v is not None and v < self.cfg.init.static_speed_mps
 
     def _moving_by_gnss(self) -> bool:
         """GNSS speed, within the last second, above ``zupt.gnss_moving_speed_mps``."""
-        gs = self._gnss_speed
-        return gs is not None and self._state.t_s - gs[0] < 1.0 and gs[1] > self.cfg.zupt.gnss_moving_speed_mps
+        v = self._recent_gnss_speed()
+        return v is not None and v > self.cfg.zupt.gnss_moving_speed_mps
 
     def _gnss_recent(self) -> bool:
         """A GNSS fix used within ``odometer.hold_after_gnss_s``: the odometer calibration is estimated."""
