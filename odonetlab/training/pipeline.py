@@ -27,16 +27,46 @@ DEFAULT_DRIVES = REPO.parent / "shared" / "data" / "drives"
 DEFAULT_TRAIN = TrainConfig()
 
 
-def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_source: str = "auto", log=print) -> dict[str, CleanedDrive]:
+def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_source: str = "auto", log=print,
+              refused: dict[str, str] | None = None) -> dict[str, CleanedDrive]:
+    """The named drives (all under ``root`` for None) cleaned for training. With ``refused`` a
+    dict, a drive the offline cleaning cannot use (no mounting without 20 s of moving GNSS, say)
+    is recorded there with the reason and left out; otherwise its error stops the run."""
     out = {}
     for p in find_drives(root):
         if names is not None and p.name not in names:
             continue
-        out[p.name] = clean_drive(load_drive(p), bias_source=bias_source)
+        try:
+            out[p.name] = clean_drive(load_drive(p), bias_source=bias_source)
+        except ValueError as exc:
+            if refused is None:
+                raise
+            refused[p.name] = " ".join(str(exc).split())
+            log(f"{p.name}: not used for training: {refused[p.name]}")
+            continue
         log(f"cleaned {p.name}: {len(out[p.name])} samples at 50 Hz, {out[p.name].compensation.describe()}")
     if not out:
         raise SystemExit(f"no drive folders under {root}")
     return out
+
+
+def split_training_set(root: Path, role: str = "train") -> tuple[list[str], dict[str, tuple[float, float]], "Splits"]:
+    """The drives of ``role`` in odonetlab/splits.yaml found under ``root``, the span (the drive's own
+    time) of each that is only partly in the role (gnssimu's time split), and the splits read.
+
+    A drive of the role that is not under ``root`` is refused: a model trained without it would
+    carry a card that names the split as if it had seen all of it."""
+    from odonetlab.splits import load_splits
+
+    splits = load_splits()
+    present = {p.name: p for p in find_drives(root)}
+    entries = splits.role(role)
+    missing = sorted(e.drive for e in entries if e.drive not in present)
+    if missing:
+        raise SystemExit(f"{root}: {role} drives of {splits.path} not found: {', '.join(missing)}")
+    names = list(dict.fromkeys(e.drive for e in entries))
+    spans = {e.drive: e.time_range(float(load_drive(present[e.drive]).imu.t_s[-1])) for e in entries if not e.whole}
+    return names, spans, splits
 
 
 def tail_range(cd: CleanedDrive, tail_s: float, window: int = WINDOW_SAMPLES) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -125,8 +155,27 @@ def pool_scored(items: list[Scored], name: str = "overall") -> Scored:
     )
 
 
-def write_model(result: TrainResult, cds: dict[str, CleanedDrive], out_dir: Path, command: str, extra: dict | None = None, stem: str = "odonet") -> dict:
-    """Export ``result.model`` as ``stem.onnx`` + ``stem.pt`` + ``stem.json`` (+ loss curve) in ``out_dir``."""
+def span_to_card(span: tuple[float, float] | None) -> list[float | None] | None:
+    """A drive's trained span for the card (JSON): None for the whole drive, an open end as None."""
+    return None if span is None else [float(x) if np.isfinite(x) else None for x in span]
+
+
+def span_from_card(raw: list[float | None] | None) -> tuple[float, float] | None:
+    """The inverse of :func:`span_to_card`."""
+    if raw is None:
+        return None
+    lo, hi = raw
+    return (-np.inf if lo is None else float(lo), np.inf if hi is None else float(hi))
+
+
+def write_model(result: TrainResult, cds: dict[str, CleanedDrive], out_dir: Path, command: str, extra: dict | None = None,
+                stem: str = "odonet", spans: dict[str, tuple[float, float]] | None = None, splits=None, role: str | None = None,
+                not_trainable: dict[str, str] | None = None) -> dict:
+    """Export ``result.model`` as ``stem.onnx`` + ``stem.pt`` + ``stem.json`` (+ loss curve) in ``out_dir``.
+
+    With ``splits`` (odonetlab.splits.Splits) the card names the split file by its sha256 and the
+    ``role`` trained on, lists each drive's vehicle and the role's drives the cleaning refused
+    (``not_trainable``, name -> reason); ``spans`` the part of a drive trained on."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     onnx_path, pt_path, card_path = out_dir / f"{stem}.onnx", out_dir / f"{stem}.pt", out_dir / f"{stem}.json"
@@ -147,7 +196,8 @@ def write_model(result: TrainResult, cds: dict[str, CleanedDrive], out_dir: Path
         "seed": result.config.seed,
         "config": result.config.to_dict(),
         "drives": [
-            {"name": n, "files_sha256": cd.file_sha256, "samples_50hz": len(cd), "compensation": cd.compensation.describe()}
+            {"name": n, **({"vehicle": splits.vehicle_of(n)} if splits is not None else {}), "files_sha256": cd.file_sha256,
+             "samples_50hz": len(cd), "span_s": span_to_card((spans or {}).get(n)), "compensation": cd.compensation.describe()}
             for n, cd in cds.items()
         ],
         "windows_train": result.n_train,
@@ -167,6 +217,12 @@ def write_model(result: TrainResult, cds: dict[str, CleanedDrive], out_dir: Path
         "rmse_mps": round(result.best_val_rmse, 4),
         "repro_tolerance_mps": 0.02,
     }
+    if splits is not None:
+        by_vehicle: dict[str, list[str]] = {}
+        for n in cds:
+            by_vehicle.setdefault(splits.vehicle_of(n), []).append(n)
+        card["training"]["splits"] = {"file": splits.path.name, "sha256": splits.sha256, "role": role,
+                                      "drives_by_vehicle": by_vehicle, "not_trainable": dict(not_trainable or {})}  # fmt: skip
     card["tuned_on"] = None
     if extra:
         card.update(extra)

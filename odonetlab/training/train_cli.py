@@ -1,11 +1,15 @@
 """Train OdoNet on the recorded drives and write models/odonet.onnx, odonet.pt, odonet.json, odonet_loss.png.
 
-    .venv/bin/python tools/odonet_train.py                      # the committed model: all drives, seed 0
+    .venv/bin/python tools/odonet_train.py                      # the committed model: the train split, seed 0
+    .venv/bin/python tools/odonet_train.py --split all --out /tmp/m   # every drive (none left to score)
     .venv/bin/python tools/odonet_train.py --exclude wid_trial02 --out /tmp/m
     .venv/bin/python tools/odonet_train.py --window 100 --out /tmp/m2s   # a 2 s model (speed.model.window: 100 to run it)
     .venv/bin/python tools/odonet_train.py --dropout 0.2 --ema 0.995 --aug vib_gain=0 --out /tmp/m3   # recipe studies
 
-The card records the drives (with the sha256 of their files), the compensation used for each,
+Without ``--only`` the drives are those of ``--split`` in odonetlab/splits.yaml (default
+``train``: the validation and test drives, and gnssimu's last 120 s, are never trained on), the
+part of a drive the split gives it included; the card names the split file's sha256 and each
+drive's vehicle. The card records the drives (with the sha256 of their files), the compensation used for each,
 the training configuration, the validation RMSE, the ONNX sha256, parameter count and the
 measured per-window cost. Training again with the same seed and the same files reproduces the
 validation RMSE within the card's ``validation.repro_tolerance_mps`` (tests/speed/test_training_repro.py).
@@ -49,7 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--drives", type=Path, default=pipeline.DEFAULT_DRIVES, help="folder of drive folders")
     ap.add_argument("--out", type=Path, default=pipeline.REPO / "models", help="output folder")
-    ap.add_argument("--only", nargs="*", default=None, help="train on these drives only")
+    ap.add_argument("--split", default="train", choices=("train", "validation", "test", "all"),
+                    help="the drives of this role in odonetlab/splits.yaml (all: every drive folder, whole)")
+    ap.add_argument("--only", nargs="*", default=None, help="train on these drives only, whole (instead of --split)")
     ap.add_argument("--exclude", nargs="*", default=[], help="leave these drives out")
     ap.add_argument("--seed", type=int, default=pipeline.DEFAULT_TRAIN.seed)
     ap.add_argument("--epochs", type=int, default=pipeline.DEFAULT_TRAIN.epochs)
@@ -78,12 +84,18 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         ap.error(str(exc))
     log = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
-    cds = pipeline.clean_all(args.drives, args.only, bias_source=args.bias_source, log=log)
+    names, spans, splits, role = args.only, {}, None, None
+    if args.only is None and args.split != "all":
+        names, spans, splits = pipeline.split_training_set(args.drives, args.split)
+        role = args.split
+    refused: dict[str, str] = {}
+    cds = pipeline.clean_all(args.drives, names, bias_source=args.bias_source, log=log, refused=refused if splits else None)
     for n in args.exclude:
         cds.pop(n, None)
-    result = train(pipeline.segments(cds, list(cds), length=cfg.arch.window), None, cfg, log=log)
+    result = train(pipeline.segments(cds, list(cds), spans, length=cfg.arch.window), None, cfg, log=log)
     command = "python tools/odonet_train.py " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
-    card = pipeline.write_model(result, cds, args.out, command.strip())
+    card = pipeline.write_model(result, cds, args.out, command.strip(), spans=spans, splits=splits, role=role,
+                                not_trainable=refused)
     print(
         f"wrote {args.out / 'odonet.onnx'} ({card['param_count']} parameters, {card['cost_per_window']['median_us']} us/window "
         f"median, torch-onnx max diff {card['torch_onnx_max_abs_diff']:.1e}); validation RMSE {card['validation']['rmse_mps']:.3f} m/s "

@@ -49,7 +49,8 @@ def test_committed_model_retrains_to_its_card(tmp_path, committed_model, drives_
         assert got == want, f"{d['name']}: the mounting/bias estimate changed since training: {got} != {want}"
     cfg = pipeline.DEFAULT_TRAIN
     assert cfg.to_dict() == card["training"]["config"], "the training recipe changed since the committed model"
-    res = train(pipeline.segments(cds, names, length=cfg.arch.window), None, cfg, log=lambda *a: None)
+    spans = {d["name"]: pipeline.span_from_card(d["span_s"]) for d in card["training"]["drives"] if d.get("span_s")}
+    res = train(pipeline.segments(cds, names, spans, length=cfg.arch.window), None, cfg, log=lambda *a: None)
     assert abs(res.best_val_rmse - card["validation"]["rmse_mps"]) <= tol
     assert np.isfinite(res.best_val_rmse)
 
