@@ -6,6 +6,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from odonetlab.speed.dataset import CleanedDrive, clean_drive, windows_at
 from odonetd.speed.postfilter import filter_series
 
 from . import export
+
+if TYPE_CHECKING:
+    from odonetlab.splits import Splits
 from .postfilters import FILTERS, make_study_postfilter, zero_velocity_from
 from .train import Segment, TrainConfig, TrainResult, _Pool, predict_pool, save_loss_curve, train
 
@@ -50,7 +54,7 @@ def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_
     return out
 
 
-def split_training_set(root: Path, role: str = "train") -> tuple[list[str], dict[str, tuple[float, float]], "Splits"]:
+def split_training_set(root: Path, role: str = "train") -> tuple[list[str], dict[str, tuple[float, float]], Splits]:
     """The drives of ``role`` in odonetlab/splits.yaml found under ``root``, the span (the drive's own
     time) of each that is only partly in the role (gnssimu's time split), and the splits read.
 

@@ -1,10 +1,11 @@
 """tools/odonet_adapt_study.py: the car's own driving and the scored set never share a drive (or a
 part of one), and the command runs end to end on a tiny case (KITTI, three short drives to learn
-from, one to score, the shipped model as the model that never saw the car, seed 0, 1 minute, two
-epochs): the labels are the filter's speed, not ``speed_ref.csv``, and a rerun redoes nothing."""
+from, one to score, a one-epoch model trained on wid_trial02 as the model that never saw the car,
+seed 0, 1 minute, two epochs): the labels are the filter's speed, not ``speed_ref.csv``, and a rerun redoes nothing."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from odonetlab.splits import load_splits
+from odonetlab.training import pipeline
 from odonetlab.studies.adaptation import plan_vehicle
 
 REPO = Path(__file__).resolve().parents[2]
@@ -61,8 +63,8 @@ def smoke(drives_dir: Path, tmp_path_factory):
     missing = [d for d in (*LEARN, SCORED) if not (drives_dir / d).is_dir()]
     if missing:
         pytest.skip(f"drives {', '.join(missing)} not in {drives_dir}")
-    if not (REPO / "models" / "odonet.pt").is_file():
-        pytest.skip(f"no shipped model in {REPO / 'models'}")
+    if not (drives_dir / "wid_trial02").is_dir():
+        pytest.skip(f"no drive wid_trial02 in {drives_dir} to train the model that never saw KITTI")
     root = tmp_path_factory.mktemp("adapt")
     few = root / "drives"
     for d in LEARN:  # the real IMU and GNSS; a reference speed that is wrong everywhere
@@ -73,10 +75,11 @@ def smoke(drives_dir: Path, tmp_path_factory):
         t = np.loadtxt(drives_dir / d / "speed_ref.csv", delimiter=",", skiprows=1)[:, 0]
         (few / d / "speed_ref.csv").write_text("t,speed\n" + "".join(f"{x:.4f},{POISON_MPS}\n" for x in t))
     (few / SCORED).symlink_to(drives_dir / SCORED, target_is_directory=True)
-    lovo = root / "lo" / "lovo" / "seed0" / "kitti"  # the shipped model: trained on WID and gnssimu only
-    lovo.mkdir(parents=True)
-    for f in ("odonet.onnx", "odonet.json", "odonet.pt"):
-        (lovo / f).symlink_to(REPO / "models" / f)
+    lovo = root / "lo" / "lovo" / "seed0" / "kitti"  # a model that never saw KITTI (the shipped one did)
+    cds = pipeline.clean_all(drives_dir, ["wid_trial02"], log=lambda *a: None)
+    cfg = dataclasses.replace(pipeline.DEFAULT_TRAIN, epochs=1)
+    trained = pipeline.train(pipeline.segments(cds, list(cds), length=cfg.arch.window), None, cfg, log=lambda *a: None)
+    pipeline.write_model(trained, cds, lovo, "tests/lab/test_adaptation.py: one epoch on wid_trial02")
     out = root / "out"
     return out, root / "lo", few, drives_dir, _run(out, root / "lo", few)
 
