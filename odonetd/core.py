@@ -20,7 +20,8 @@ filter's forward speed as label while it is GNSS-aided (:meth:`ProcessingCore._o
 -> (5) the ring window + OdoNet + post-filter + zero-velocity test
 (:class:`odonetd.speed.pseudo_odometer.PseudoOdometer`) -> (6) the filtered network speed goes
 to the navigator as the pseudo-odometer measurement and the standstill flag as its ZUPT/ZARU
-switch -> (7) at the configured rates: the speed frame (the filter's forward speed at the wheel
+switch; until the navigator knows the forward axis, the network reads body axes and the switch is
+the IMU-only detector's instead (:mod:`odonetd.nav.standstill_detector`) -> (7) at the configured rates: the speed frame (the filter's forward speed at the wheel
 point, its std from the covariance, flags), the status and pseudo-odometer frames, or CCVS1,
 encoded by :mod:`firmware_protocol.can_frames`; optionally UBX-ESF-MEAS.
 
@@ -42,7 +43,7 @@ Flags of the speed frame:
   is known, since it is then the best speed there is.
 - ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
 - ``zero_velocity``: the standstill switch the navigator is using for ZUPT/ZARU (the network's
-  zero-velocity test) AND the filter's forward speed not clearly above the detector's threshold:
+  zero-velocity test, or the IMU detector's before the forward axis is known) AND the filter's forward speed not clearly above the detector's threshold:
   ``|speed| <= speed.zero_velocity_mps + 2 sd``. A false standstill of the network while the
   filter knows the vehicle is moving is thus not claimed on the bus.
 - ``degraded``: time not synchronised to PPS (coarse or unsynced), std above
@@ -76,6 +77,7 @@ from odonetd.gnss.ubx_stream import UbxFramer, UbxParseError, parse_frame
 from odonetd.health import Health
 from odonetd.io.can_output import OutFrame
 from odonetd.nav.navigator import FusionMode, Navigator, NavSolution, PersistedNavState, SpeedSolution
+from odonetd.nav.standstill_detector import ImuStandstillDetector
 from odonetd.speed.cleaning import compensate
 from odonetd.speed.pseudo_odometer import PseudoOdoOutput, PseudoOdometer, SpeedPredictor
 from odonetd.speed.wheel_line import WheelLine
@@ -265,6 +267,8 @@ class ProcessingCore:
         self.fixes = UbxFixAssembler()
         self.time = TimeSync(cfg.time)
         self.pseudo = PseudoOdometer(self.model, cfg.speed) if self.model is not None else None
+        # the standstill flag while the network reads body axes (the forward axis not known yet)
+        self.standstill = ImuStandstillDetector(cfg.speed.model.sample_rate_hz) if self.pseudo is not None else None
         wl = cfg.speed.wheel_line
         # k and the channel weights learned on earlier drives of this car
         k0, w0 = (saved.wheel_line_k_hz_per_mps, saved.wheel_line_channel_weights) if saved is not None else (0.0, ())
@@ -527,6 +531,10 @@ class ProcessingCore:
                 self._gb, self._ab = st.b_g, st.b_a
             if self.wheel_line is not None:
                 self._wheel_line(t, omega, f)
+            if self.standstill is not None and not self.nav.forward_axis_known:
+                still = self.standstill.push(t, raw[0:3], raw[3:6])
+                if still is not None:
+                    self.nav.set_stationary(t, still, "imu")
 
         pseudo = None
         if self.pseudo is not None:
@@ -540,7 +548,8 @@ class ProcessingCore:
                 if self.nav_running and self.nav.state is not None:
                     if not self._wheel_line_live(t):
                         self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo")
-                    self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity, "pseudo")
+                    if self.nav.forward_axis_known:
+                        self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity, "pseudo")
         return self._outputs(t, tstate, pseudo)
 
     def _wheel_line(self, t: float, omega: np.ndarray, f: np.ndarray) -> None:

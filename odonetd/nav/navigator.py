@@ -176,9 +176,10 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         """From a zero-velocity detector: ZUPT and ZARU are applied while stationary. ``source``
         ``"pseudo"`` says the flag is the network's own (its zero-velocity output): it is then not
         used while GNSS measures the car moving, nor where the network is refused in an outage
-        (:meth:`_standstill_in_use`)."""
-        if source not in ("detector", "pseudo"):
-            raise ValueError(f"set_stationary: source {source!r} is not 'detector' or 'pseudo'")
+        (:meth:`_standstill_in_use`); ``"imu"`` the box's IMU-only detector
+        (:mod:`odonetd.nav.standstill_detector`), not used while GNSS measures the car moving."""
+        if source not in ("detector", "pseudo", "imu"):
+            raise ValueError(f"set_stationary: source {source!r} is not 'detector', 'pseudo' or 'imu'")
         self._push(float(t_s), "stationary", (bool(stationary), source))
 
     def set_mounting(self, C_bv: Array, status: MountingStatus, sd_rad: tuple[float, float] | None = None) -> None:
@@ -202,6 +203,12 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
     @property
     def mode(self) -> FusionMode:
         return self._mode
+
+    @property
+    def forward_axis_known(self) -> bool:
+        """The vehicle's forward axis in the body frame is known (configured, restored or found by
+        the search of :mod:`odonetd.nav.mount_search`): the network's input is in vehicle axes."""
+        return self._search is None
 
     @property
     def C_bv(self) -> Array:

@@ -18,7 +18,7 @@ from odonetd.nav.integrity import IntegrityLevel
 Array = np.ndarray
 MountingStatus = Literal["none", "coarse", "fine"]  # as u-blox reports its IMU-mount alignment
 SpeedSource = Literal["pseudo", "wheel", "wheel_line"]
-StandstillSource = Literal["detector", "pseudo"]  # a zero-velocity detector, or the network's own flag
+StandstillSource = Literal["detector", "pseudo", "imu"]  # an outside detector, the network's own flag, the box's IMU detector
 
 
 class FusionMode(str, enum.Enum):

@@ -48,7 +48,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from odonetd.nav import earth
+from odonetd.nav import earth, standstill_detector
 from odonetd.nav.rotation import dcm_to_euler, dcm_to_quat, euler_to_dcm, quat_to_rotvec, rotvec_to_dcm, wahba
 
 Array = np.ndarray
@@ -57,10 +57,11 @@ Array = np.ndarray
 # engine vibration (WID: 0.5 m/s^2 rms at idle, more than while driving) is removed by a 0.25 s
 # boxcar; what is left at a standstill is about 0.02 m/s^2 and 0.0007 rad/s rms over 1 s, while
 # driving gives at least 0.06 m/s^2 and 0.003 rad/s almost always.
-STATIONARY_LOWPASS_S = 0.25
-STATIONARY_WINDOW_S = 1.0
-STATIONARY_ACCEL_STD_MPS2 = 0.05  # rms of the low-passed specific force about its window mean
-STATIONARY_GYRO_STD_RAD_S = 0.004  # rms of the low-passed angular rate (about 0.23 deg/s)
+# the daemon's detector's values (its streaming form, odonetd/nav/standstill_detector.py)
+STATIONARY_LOWPASS_S = standstill_detector.LOWPASS_S
+STATIONARY_WINDOW_S = standstill_detector.WINDOW_S
+STATIONARY_ACCEL_STD_MPS2 = standstill_detector.ACCEL_STD_MAX_MPS2
+STATIONARY_GYRO_STD_RAD_S = standstill_detector.GYRO_STD_MAX_RAD_S
 
 # Body roll of a car per m/s^2 of lateral acceleration: typically 3-7 deg/g (0.005-0.012 rad per
 # m/s^2). Prior mean of the estimator's body-roll coefficient; its sigma is an argument.

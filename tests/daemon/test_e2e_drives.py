@@ -44,9 +44,6 @@ KNOWN_MISSES = {
     "kitti_0926_0087": "KITTI, started in motion on a straight road: heading found only at 67 s, frames invalid till then",
     "kitti_0930_0028": "KITTI: bus speed RMSE 0.39 m/s after the first minute, GNSS-aided 78 %; at 110-112 s its "
     "reference (the OXTS blend) slows by 2.4 m/s that the accelerometer does not feel",
-    "gnssimu_drive0708a": "bus speed RMSE 0.37 m/s after the first minute, GNSS-aided 87.5 %: the network (trained on "
-    "its first part only) flags no standstill in body axes before the mounting is found, so the IMU noise is never "
-    "measured at a standstill and the gate refuses fixes at 100-180 s",
     "wid_trial06": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.33 m/s; mounting stays coarse",
     "wid_trial07": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.32 m/s",
 }  # fmt: skip

@@ -52,11 +52,11 @@ def test_a_refused_networks_standstill_flag_is_not_used_in_the_outage():
     assert tried["detector"] - tried["pseudo"] >= 50  # of the 100 ZUPT intervals of the false 10 s
 
 
-def test_the_networks_standstill_flag_is_not_used_while_gnss_sees_the_car_moving():
-    """A network that flags standstill for 10 s while the car drives at 8 m/s with RTK fixes
-    arriving: its flag is not used (counted once, no ZUPT tried, zupt.gnss_moving_speed_mps) and
-    every fix of those 10 s is taken whole; the same false flag from a detector the navigator has
-    no reason to doubt is tried at every ZUPT interval."""
+def test_the_boxs_own_standstill_flags_are_not_used_while_gnss_sees_the_car_moving():
+    """A network (or the box's IMU detector, source "imu") that flags standstill for 10 s while the
+    car drives at 8 m/s with RTK fixes arriving: its flag is not used (counted once, no ZUPT tried,
+    zupt.gnss_moving_speed_mps) and every fix of those 10 s is taken whole; the same false flag
+    from an outside detector the navigator has no reason to doubt is tried at every ZUPT interval."""
     from odonetd.nav.config import LeverArmConfig, MountingConfig, NavConfig
     from odonetd.nav.navigator import Navigator
     from odonetd.nav.rotation import dcm_to_euler
@@ -67,7 +67,7 @@ def test_the_networks_standstill_flag_is_not_used_while_gnss_sees_the_car_moving
                    ImuErrors.consumer_mems(), GnssConfig(), mounting=np.radians([0.0, 2.0, -3.0]), rate_hz=50.0, seed=7)  # fmt: skip
     la = res.lever_arms
     counters, tried, whole = {}, {}, {}
-    for source in ("pseudo", "detector"):
+    for source in ("pseudo", "imu", "detector"):
         cfg = NavConfig(
             lever_arms=LeverArmConfig(gnss_antenna_v_m=la.antenna_from_imu_v, wheel_point_v_m=tuple(-np.asarray(la.imu_from_axle_v))),
             mounting=MountingConfig(euler_deg=tuple(np.degrees(dcm_to_euler(res.C_bv))), status="coarse"),
@@ -92,7 +92,8 @@ def test_the_networks_standstill_flag_is_not_used_while_gnss_sees_the_car_moving
                          marks[1].rejected_components - marks[0].rejected_components)
     print(f"\nZUPT updates tried: network's flag {tried['pseudo']}, detector's {tried['detector']}; "
           f"fixes of the false 10 s (fixes, components rejected): {whole['pseudo']} / {whole['detector']}")
-    assert counters["pseudo"]["zupt_refused_gnss_moving"] == 1
+    assert counters["pseudo"]["zupt_refused_gnss_moving"] == 1 == counters["imu"]["zupt_refused_gnss_moving"]
+    assert tried["imu"] == tried["pseudo"] and whole["imu"] == whole["pseudo"]
     assert counters["detector"]["zupt_refused_gnss_moving"] == 0
     assert tried["detector"] - tried["pseudo"] >= 50  # of the 100 ZUPT intervals of the false 10 s
     assert whole["pseudo"][0] >= 45 and whole["pseudo"][1] == 0  # 5 Hz fixes, every one taken whole

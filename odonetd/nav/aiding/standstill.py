@@ -1,15 +1,17 @@
 """Standstill aiding: zero velocity (ZUPT) and zero angular rate (ZARU) while stationary.
 
-The standstill flag comes from a detector outside the navigator (:meth:`Navigator.set_stationary`;
-the daemon's is the network's zero-velocity output with its moving-speed veto,
-:mod:`odonetd.speed.pseudo_odometer`). The network's flag is not used
+The standstill flag comes from a detector outside the navigator (:meth:`Navigator.set_stationary`).
+The daemon's is the network's zero-velocity output with its moving-speed veto
+(:mod:`odonetd.speed.pseudo_odometer`) once the forward axis is known; before it, the network reads
+body axes, and the flag is the IMU-only detector's (:mod:`odonetd.nav.standstill_detector`). The
+flag of either is not used
 
 - while a fix of the last second measures the car moving (GNSS speed above
   ``zupt.gnss_moving_speed_mps``): a ZUPT against a moving car drags the velocity to zero, and the
   gate then refuses the fixes that were right (counted ``zupt_refused_gnss_moving``);
-- in an outage where the network itself is refused (``odometer.outage_refuse_above_mps``): a
-  network that reads this car's speed metres per second wrong also reads its driving as
-  standstills (counted ``zupt_refused_in_outage``).
+- (the network's) in an outage where the network itself is refused
+  (``odometer.outage_refuse_above_mps``): a network that reads this car's speed metres per second
+  wrong also reads its driving as standstills (counted ``zupt_refused_in_outage``).
 
 Either count is once per episode of a refused flag. While a standstill is in use,
 every ``zupt.interval_s``: ZUPT on the NED velocity, then ZARU on the mean bias-compensated rate
@@ -39,7 +41,7 @@ class StandstillAiding:
     def _init_standstill(self, cfg: NavConfig) -> None:
         self._stationary: bool | None = None  # the detector's flag (None until one came)
         self._stationary_source = "detector"
-        self._standstill_refused: str | None = None  # why the network's flag is set and not used (counted once per episode)
+        self._standstill_refused: str | None = None  # why the box's own flag is set and not used (counted once per episode)
         self._standstill_prev = False  # a standstill was in use at the previous sample
         self._t_last_zupt = -math.inf
         self._gyro_sums = [0.0] * 7  # sums of the raw gyro (x, y, z, x^2, y^2, z^2, n) since the last ZARU
@@ -54,29 +56,31 @@ class StandstillAiding:
             self._noise.end_standstill()
         self._stationary = stationary
 
-    def _network_flag_refusal(self) -> str | None:
-        """Why the network's flag is not to be used now (the counter's name), None where it may be
-        or the flag is a detector's (module docstring)."""
-        if self._stationary_source != "pseudo":
+    def _own_flag_refusal(self) -> str | None:
+        """Why the box's own flag (the network's or the IMU detector's) is not to be used now (the
+        counter's name), None where it may be or the flag is an outside detector's (module docstring)."""
+        if self._stationary_source == "detector":
             return None
         if self._moving_by_gnss():
             return "zupt_refused_gnss_moving"
+        if self._stationary_source != "pseudo":
+            return None
         oe = self._outage_err
         if oe is not None and oe.refused:
             return "zupt_refused_in_outage"
         return None
 
     def _standstill_in_use(self) -> bool:
-        """The standstill as applied: the flag, unless it is the network's and refused."""
-        return bool(self._stationary) and self._network_flag_refusal() is None
+        """The standstill as applied: the flag, unless it is the box's own and refused."""
+        return bool(self._stationary) and self._own_flag_refusal() is None
 
     def _standstill_edges(self, in_use: bool) -> None:
-        """Per sample: a new standstill restarts the ZARU sums; the network's flags not used are
+        """Per sample: a new standstill restarts the ZARU sums; the box's own flags not used are
         counted, once per episode."""
         if in_use and not self._standstill_prev:
             self._gyro_sums = [0.0] * 7
             self._t_last_zupt = -math.inf
-        refused = self._network_flag_refusal() if self._stationary else None
+        refused = self._own_flag_refusal() if self._stationary else None
         if refused is not None and refused != self._standstill_refused:
             self._health.count(refused)
         self._standstill_refused = refused
