@@ -70,25 +70,36 @@ def test_gaps_and_time_going_back_restart_the_windows():
         ImuStandstillDetector(0.0)
 
 
-def test_the_upside_down_gnssimu_car_at_its_standstills(drives_dir: Path):
-    """The real drive whose IMU is mounted 180/0/180 deg (and -6.8 deg pitch, 5.4 deg yaw): against
-    its speed_ref (still below 0.1 m/s), on the 50 Hz samples of the daemon's rate."""
+# real drives: (name, has standstills with a clean reference)
+REAL = [("gnssimu_drive0708a", True), ("wid_trial02", True), ("kitti_0926_0087", False), ("kitti_0930_0028", False),
+        ("kitti_0926_0022", False)]
+
+
+@pytest.mark.parametrize("name,still_ref", REAL)
+def test_real_drives_standstills_found_and_driving_never_flagged(drives_dir: Path, name: str, still_ref: bool):
+    """Against speed_ref (still below 0.1 m/s) on the 50 Hz samples of the daemon's rate: the
+    gnssimu car's IMU mounted 180/0/180 deg (and -6.8 deg pitch, 5.4 deg yaw), the WID car's
+    consumer MEMS, and KITTI drives without a standstill. No sample above 1 m/s is flagged; where
+    the drive stands still, precision >= 95 % and recall >= 80 %."""
     from odonetd.data.drive import load_drive
     from odonetd.speed.cleaning import resample
 
-    path = drives_dir / "gnssimu_drive0708a"
+    path = drives_dir / name
     if not path.is_dir():
         pytest.skip(f"no drive {path}")
     d = load_drive(path)
     t, x = resample(d.imu.t_s, np.column_stack([d.imu.omega_ib_b, d.imu.f_ib_b]))
+    ok = np.all(np.isfinite(x), axis=1)
+    t, x = t[ok], x[ok]
     flags = _flags(t, x[:, :3], x[:, 3:])
     v = np.interp(t, d.speed_ref.t_s, d.speed_ref.speed_mps)
-    ok = flags >= 0
+    judged = flags >= 0
     still, moving = v < 0.1, v > 1.0
-    tp = np.sum((flags == 1) & still & ok)
-    precision = tp / np.sum((flags == 1) & ok)
-    recall = tp / np.sum(still & ok)
-    print(f"\ngnssimu_drive0708a: precision {precision:.3f}, recall {recall:.3f}, "
-          f"flags above 1 m/s {np.sum((flags == 1) & moving)} of {np.sum(moving & ok)}")
-    assert precision >= 0.95 and recall >= 0.80
-    assert np.sum((flags == 1) & moving) == 0
+    tp = int(np.sum((flags == 1) & still & judged))
+    n_flag, n_still = int(np.sum((flags == 1) & judged)), int(np.sum(still & judged))
+    wrong = int(np.sum((flags == 1) & moving))
+    print(f"\n{name}: flagged {n_flag}, of them still {tp}; still {n_still}; flagged above 1 m/s {wrong} of "
+          f"{int(np.sum(moving & judged))}" + (f"; precision {tp / n_flag:.3f}, recall {tp / n_still:.3f}" if still_ref else ""))
+    assert wrong == 0
+    if still_ref:
+        assert tp / n_flag >= 0.95 and tp / n_still >= 0.80
