@@ -21,9 +21,10 @@ filter's forward speed as label while it is GNSS-aided (:meth:`ProcessingCore._o
 (:class:`odonetd.speed.pseudo_odometer.PseudoOdometer`) -> (6) the filtered network speed goes
 to the navigator as the pseudo-odometer measurement and the standstill flag as its ZUPT/ZARU
 switch; until the navigator knows the forward axis, the network reads body axes and the switch is
-the IMU-only detector's instead (:mod:`odonetd.nav.standstill_detector`) -> (7) at the configured rates: the speed frame (the filter's forward speed at the wheel
-point, its std from the covariance, flags), the status and pseudo-odometer frames, or CCVS1,
-encoded by :mod:`firmware_protocol.can_frames`; optionally UBX-ESF-MEAS.
+the IMU-only detector's instead (:mod:`odonetd.nav.standstill_detector`) -> (7) at the configured
+rates: the speed frame (the filter's forward speed at the wheel point, its std from the covariance,
+flags), the status and pseudo-odometer frames, or CCVS1, encoded by
+:mod:`firmware_protocol.can_frames`; optionally UBX-ESF-MEAS.
 
 GNSS bytes -> :class:`odonetd.gnss.ubx_stream.UbxFramer` -> pyubx2 (NAV and ACK classes only) ->
 :class:`odonetd.gnss.ubx_fix.UbxFixAssembler`
@@ -43,9 +44,10 @@ Flags of the speed frame:
   is known, since it is then the best speed there is.
 - ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
 - ``zero_velocity``: the standstill switch the navigator is using for ZUPT/ZARU (the network's
-  zero-velocity test, or the IMU detector's before the forward axis is known) AND the filter's forward speed not clearly above the detector's threshold:
-  ``|speed| <= speed.zero_velocity_mps + 2 sd``. A false standstill of the network while the
-  filter knows the vehicle is moving is thus not claimed on the bus.
+  zero-velocity test, or the IMU detector's before the forward axis is known) AND the filter's
+  forward speed not clearly above the detector's threshold: ``|speed| <= speed.zero_velocity_mps +
+  2 sd``. A false standstill of the network while the filter knows the vehicle is moving is thus
+  not claimed on the bus.
 - ``degraded``: time not synchronised to PPS (coarse or unsynced), std above
   ``core.degraded_sd_mps``, an IMU fault (status bits, NaN, gap, clock jump) or a filter restart
   within ``core.fault_hold_s``, or an IMU whose reported rate is not the model's, or the
