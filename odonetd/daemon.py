@@ -190,7 +190,8 @@ class Daemon:
                 r = cfg.recorder
                 self.recorder = Recorder(r.directory, rotate_bytes=int(r.rotate_mb * 2**20),
                                          max_total_bytes=int(r.max_total_mb * 2**20), flush_period_s=r.flush_period_s)
-                self.recorder.note({"kind": "start", "pid": os.getpid(), "wall_time": time.time()}, time.monotonic())
+                self.recorder.note({"kind": "start", "pid": os.getpid(), "wall_time": time.time(), "ticks": True},
+                                   time.monotonic())
             except OSError as exc:
                 log.warning("recorder disabled: %s: %s", cfg.recorder.directory, exc.strerror)
                 self.health.count("recorder.open_failed")
@@ -278,7 +279,12 @@ class Daemon:
         while not self._stop.is_set():
             now = time.monotonic()
             try:
-                self._send(self.core.tick(now))
+                outs = self.core.tick(now)
+                if outs and self.recorder is not None:
+                    # the frames of a silent IMU depend on when the loop ticked: recorded, so that
+                    # the replay ticks at the same moments (odonetd.io.replay)
+                    self.recorder.note({"kind": "tick"}, now)
+                self._send(outs)
                 self.output.poll(now)
                 self._window_ticks_ok += 1
             except Exception as exc:

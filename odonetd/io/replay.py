@@ -1,9 +1,12 @@
 """Replay: a recording fed back through the processing core, as fast as possible or in real time.
 
 The records are handed to :meth:`odonetd.core.ProcessingCore.feed` with their recorded receive
-times, and :meth:`~odonetd.core.ProcessingCore.tick` runs after each one, so the same recording
-gives the same output bits every time, at any pace. A note record ``{"kind": "start"}`` (the
-daemon started a new session in the same folder) resets the core's input state. Real-time mode
+times, so the same recording gives the same output bits every time, at any pace. A note record
+``{"kind": "start"}`` (the daemon started a new session in the same folder) resets the core's
+input state. :meth:`~odonetd.core.ProcessingCore.tick` (the frames sent while the IMU is silent)
+runs where the daemon's tick produced output, which its recording marks with a
+``{"kind": "tick"}`` note (a start note with ``"ticks": true``); in a recording without them (an
+older daemon's, a converted drive) it runs after every record. Real-time mode
 sleeps so that records are fed at their recorded spacing (the frames' timestamps are still
 navigation time, as in the daemon).
 """
@@ -36,6 +39,7 @@ class ReplayStats:
     speed_frames: int = 0
     serial_out: int = 0
     resets: int = 0
+    ticks: int = 0
     notes: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     span_s: float = 0.0
@@ -56,17 +60,25 @@ def replay_records(
     t0_rec = None
     t0_wall = clock()
     first = last = None
+    ticks_recorded = False
     for rec in records:
         if rec.source == "note":
             try:
                 note = json.loads(rec.payload.decode())
             except (UnicodeDecodeError, json.JSONDecodeError):
                 note = {"kind": "unreadable"}
+            kind = note.get("kind") if isinstance(note, dict) else None
+            if kind == "tick" and ticks_recorded:
+                st.ticks += 1
+                _sink_all(core.tick(rec.t_rx), sink, st)
+                continue
             st.notes.append(note)
-            if isinstance(note, dict) and note.get("kind") == "start" and st.records:
-                core.reset()
-                st.resets += 1
-                t0_rec = None
+            if kind == "start":
+                ticks_recorded = note.get("ticks") is True
+                if st.records:
+                    core.reset()
+                    st.resets += 1
+                    t0_rec = None
             continue
         if realtime:
             if t0_rec is None:
@@ -78,16 +90,21 @@ def replay_records(
         st.bytes += len(rec.payload)
         first = rec.t_rx if first is None else first
         last = rec.t_rx
-        for out in core.feed(rec.source, rec.payload, rec.t_rx) + core.tick(rec.t_rx):
-            if isinstance(out, OutFrame):
-                st.frames += 1
-                st.speed_frames += out.name in ("speed", "ccvs1")
-            elif isinstance(out, SerialOut):
-                st.serial_out += 1
-            sink(out)
+        outs = core.feed(rec.source, rec.payload, rec.t_rx)
+        _sink_all(outs if ticks_recorded else outs + core.tick(rec.t_rx), sink, st)
     st.wall_s = clock() - t0_wall
     st.span_s = (last - first) if first is not None else 0.0
     return st
+
+
+def _sink_all(outs: list[Output], sink: Callable[[Output], None], st: ReplayStats) -> None:
+    for out in outs:
+        if isinstance(out, OutFrame):
+            st.frames += 1
+            st.speed_frames += out.name in ("speed", "ccvs1")
+        elif isinstance(out, SerialOut):
+            st.serial_out += 1
+        sink(out)
 
 
 def replay_to_output(

@@ -102,7 +102,10 @@ def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_mode
     notify = NotifyListener(tmp_path / "notify.sock")
     env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), WATCHDOG_USEC="1000000")
     sched_file = tmp_path / "sched.pkl"
-    write_schedule(sched_file, schedule(sim_drive[1], 22.0))  # the filter is GNSS-aided from ~15 s
+    # the filter is GNSS-aided from ~15 s; the IMU falls silent for 1 s at 9 s, so that the live
+    # daemon's tick sends 'not available' frames at moments of its own clock
+    sched = [r for r in schedule(sim_drive[1], 22.0) if not (r[1] == "imu" and 9.0 <= r[0] < 10.0)]
+    write_schedule(sched_file, sched)
     d = subprocess.Popen([sys.executable, "-m", "odonetd", "run", "--config", str(cfg)], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
     try:
@@ -143,8 +146,10 @@ def test_daemon_lifecycle_notify_watchdog_sigterm_and_replay(tmp_path, tiny_mode
     assert len(live_speed) > 500
     valid = [cf.decode_speed(bytes(m.data)) for m in live_speed]
     assert sum(f.valid for f in valid) > 300
-    # the recording replays through the same core to the same frames (up to the last input,
-    # after which the live daemon's timeout frames depend on the wall clock)
+    assert sum(f.speed_mps is None for f in valid[:-60]) >= 20  # the IMU's silence, before the end
+    # the recording replays through the same core to the same frames, those of the IMU's silence
+    # included (up to the last input, after which the live daemon's timeout frames depend on when it
+    # was stopped)
     rep = tmp_path / "replay.log"
     r = subprocess.run([sys.executable, "-m", "odonetd", "replay", str(tmp_path / "rec"), "--config", str(cfg),
                         "--out", str(rep)], capture_output=True, text=True, timeout=120)
