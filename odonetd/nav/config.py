@@ -56,6 +56,11 @@ class ImuNoiseConfig:
     max_gap_s: float = param(
         0.1, lo=0.001, hi=5.0, unit="s", doc="an IMU gap longer than this is not integrated across (counted)"
     )
+    gap_accel_mps2: float = param(
+        2.0, lo=0.0, hi=20.0, unit="m/s^2",
+        doc="the horizontal acceleration the vehicle may have had through such a gap: the velocity's "
+        "std grows by it times the gap's length (the bridge holds the velocity)",
+    )
 
 
 @dataclass(frozen=True)
@@ -88,6 +93,18 @@ class GnssUpdateConfig:
         0.5, lo=0.0, hi=5.0, unit="s", doc="a fix older than the IMU by up to this is still applied at its time"
     )
     timeout_s: float = param(2.0, lo=0.1, hi=60.0, unit="s", doc="fusion mode is dead_reckoning after this without a used fix")
+    velocity: bool = param(
+        True, doc="use the receiver's velocity (NAV-PVT velN/velE/velD) as a measurement beside the position"
+    )
+    velocity_fallback_sd_mps: float = param(
+        0.1, lo=0.001, hi=10.0, unit="m/s", doc="std assumed for a velocity without its accuracy (sAcc 0)"
+    )
+    velocity_min_sd_mps: float = param(
+        0.05, lo=0.0, hi=10.0, unit="m/s", doc="floor on the velocity std used (per axis; sAcc is often optimistic)"
+    )
+    velocity_max_sd_mps: float = param(
+        1.0, lo=0.0, hi=100.0, unit="m/s", doc="use a velocity only when its std is below this"
+    )
 
 
 @dataclass(frozen=True)

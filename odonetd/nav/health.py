@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-UPDATE_KINDS = ("gnss", "nhc", "pseudo_odo", "wheel_odo", "wheel_line", "zupt", "zaru")
+UPDATE_KINDS = ("gnss", "gnss_velocity", "nhc", "pseudo_odo", "wheel_odo", "wheel_line", "zupt", "zaru")
 
 INPUT_COUNTERS = (
     "imu_bad",  # non-finite IMU sample (skipped)

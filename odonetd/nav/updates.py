@@ -44,6 +44,25 @@ def gnss_position(
     return y, H, np.asarray(sd_ned, dtype=float) ** 2
 
 
+def gnss_velocity(
+    v_n_hat: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, lever_v: Array, v_meas_n: Array, sd_mps: Array
+) -> tuple[Array, Array, Array]:
+    """GNSS antenna velocity (Groves 2013 eq. 14.110 with the lever arm; PX4 EKF2 fuses it with the
+    position): ``y = v_n + C_bn (omega_nb_b x l_b) - v_meas`` in NED m/s.
+
+    Jacobian blocks: ``dv: I``; ``phi: [(C_bn (omega x l_b)) x]``; ``db_g: C_bn [l_b x]`` (the rate
+    is the gyro's less the bias estimate); the mounting's effect on the lever arm is left out.
+    """
+    l_b = C_bv.T @ lever_v
+    v_lever_n = C_bn @ np.cross(omega_nb_b, l_b)
+    y = v_n_hat + v_lever_n - np.asarray(v_meas_n, dtype=float)
+    H = np.zeros((3, ekf.N))
+    np.fill_diagonal(H[:, ekf.VEL], 1.0)
+    H[:, ekf.ATT] = _skew(v_lever_n)
+    H[:, ekf.BG] = C_bn @ _skew(l_b)
+    return y, H, np.asarray(sd_mps, dtype=float) ** 2
+
+
 def wheel_velocity_v(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, lever_v: Array) -> tuple[Array, Array]:
     """Velocity of the wheel measurement point in the vehicle frame, and its Jacobian (3x19).
 

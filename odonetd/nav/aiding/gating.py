@@ -76,7 +76,7 @@ class Gating:
             soft, inflate = np.ones(len(y), dtype=bool), True
         if soft is not None and no_soft is not None:
             soft = soft & ~no_soft
-        gate = self._gate_gnss if kind == "gnss" else self._gate
+        gate = self._gate_gnss if kind in ("gnss", "gnss_velocity") else self._gate
         if soft is not None and soft.any() and inflate:
             # a drifting filter leaves the gate gradually; a fix that left it at once is a receiver's
             # jump (after a gap the glitch check does not see across): soft use only

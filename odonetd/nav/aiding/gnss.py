@@ -62,7 +62,7 @@ class GnssAiding:
         self._fixes: deque[GnssFix] = deque(maxlen=64)
         self._vel_hist: deque[tuple[float, Array]] = deque(maxlen=16)  # (t, GNSS velocity estimate)
         self._gnss_speed: tuple[float, float] | None = None  # (t, speed) of the latest GNSS velocity
-        # mechanisation displacement history for late fixes: (t, cumulative NED displacement)
+        # mechanisation history for late fixes: (t, [cumulative NED displacement, NED velocity])
         self._disp = np.zeros(3)
         self._disp_hist: deque[tuple[float, Array]] = deque()
 
@@ -74,7 +74,7 @@ class GnssAiding:
         e0, e1, e2 = self._disp.tolist()
         self._disp = np.array((e0 + (lat1 - lat0) * (rm + h0), e1 + (lon1 - lon0) * (rn + h0) * math.cos(lat0), e2 - (h1 - h0)))
         hist = self._disp_hist
-        hist.append((new.t_s, self._disp))
+        hist.append((new.t_s, np.concatenate((self._disp, new.v_n))))
         t_keep = new.t_s - self.cfg.gnss.max_latency_s - 0.1
         while hist[0][0] < t_keep:
             hist.popleft()
@@ -132,7 +132,7 @@ class GnssAiding:
         late = age > 1e-6
         if late:
             # position at the fix time: current estimate less the mechanisation's displacement since then
-            d = self._disp - self._disp_at(fix.t_s)
+            d = self._disp - self._history_at(fix.t_s)[:3]
             llh_hat = st.llh - ned_to_dllh(st.llh, d)
         y, H, r = updates.gnss_position(llh_hat, self._C_bn, self._C_bv, self._lever_gnss, fix.llh, sd)
         if late:
@@ -157,9 +157,15 @@ class GnssAiding:
         # for seconds):
         # from then on the fixes are left out whole until one passes the gate in every component
         # again (or the reset below takes the new level after gating.gnss_reset_after_s).
+        # The INS's drift over the interval includes its velocity uncertainty (large after a
+        # bridged IMU gap, where the position alone then re-learns the velocity).
         prev = self._gnss_prev
-        step_thr = np.maximum(self.cfg.gating.gnss_step_m, 5.0 * np.sqrt(2.0 * r))
-        stepped = prev is not None and fix.t_s - prev[0] < 1.5 and bool(np.any(np.abs(y - prev[1]) > step_thr))
+        stepped = False
+        if prev is not None and fix.t_s - prev[0] < 1.5:
+            dt_prev = fix.t_s - prev[0]
+            drift_var = np.diagonal(self._ekf.P)[ekf.VEL] * dt_prev * dt_prev
+            step_thr = np.maximum(self.cfg.gating.gnss_step_m, 5.0 * np.sqrt(2.0 * r + drift_var))
+            stepped = bool(np.any(np.abs(y - prev[1]) > step_thr))
         if stepped:
             if not self._gnss_glitch:
                 self._health.count("gnss_steps")
@@ -181,6 +187,7 @@ class GnssAiding:
             accepted = self._update("gnss", y, H, r, escape=not self._gnss_step_in_run)
             dx = self._last_dx
             self._gnss_prev = (fix.t_s, y - (H @ dx if dx is not None else 0.0))
+            self._gnss_velocity(fix, age)
         if self._integrity is not None:
             self._integrity.add_gnss(st.t_s, bool(accepted[:2].all()))
             self._integrity_check(st.t_s)
@@ -198,6 +205,32 @@ class GnssAiding:
         elif fix.t_s - self._gnss_reject_since >= self._gnss_reset_after():
             # a component refused for this long: the filter, not the receiver, is off
             self._reset_to_gnss(fix, sd, v_est)
+
+    def _gnss_velocity(self, fix: GnssFix, age: float) -> None:
+        """The receiver's velocity as a measurement (``gnss.velocity``), at the fix's time: the
+        current velocity less the mechanisation's change since then. Not while aligning (the
+        heading is then set from it); while the mounting is searched the lever arm's velocity is
+        left out and counted as noise, as for the position."""
+        g = self.cfg.gnss
+        if not g.velocity or not fix.has_velocity or self._mode is FusionMode.ALIGNING:
+            return
+        sd = fix.sd_v_mps if math.isfinite(fix.sd_v_mps) and fix.sd_v_mps > 0 else g.velocity_fallback_sd_mps
+        if sd > g.velocity_max_sd_mps:
+            self._health.count("gnss_velocity_sd_too_large")
+            return
+        sd = max(sd, g.velocity_min_sd_mps)
+        v_hat = self._state.v_n
+        if age > 1e-6:  # less the mechanisation's change of velocity since the fix
+            v_hat = v_hat - (self._disp_hist[-1][1][3:] - self._history_at(fix.t_s)[3:])
+        y, H, r = updates.gnss_velocity(v_hat, self._C_bn, self._C_bv, self._omega_corr, self._lever_gnss,
+                                        fix.v_n, np.full(3, sd))  # fmt: skip
+        if self._search is not None:
+            v_lever = y - (v_hat - np.asarray(fix.v_n, dtype=float))
+            y -= v_lever
+            H[:, ekf.ATT] = 0.0
+            H[:, ekf.BG] = 0.0
+            r += float(v_lever @ v_lever)
+        self._update("gnss_velocity", y, H, r)
 
     def _gnss_reset_after(self) -> float:
         """Rejection time before the reset to GNSS: ``gating.gnss_reset_after_s``, shorter
@@ -232,7 +265,8 @@ class GnssAiding:
         whether or not the gate let it in: GNSS, not the pseudo-odometer, is to correct the velocity."""
         return self._state.t_s - self._t_last_fix_ok <= self.cfg.odometer.hold_after_gnss_s
 
-    def _disp_at(self, t_s: float) -> Array:
+    def _history_at(self, t_s: float) -> Array:
+        """[cumulative NED displacement, NED velocity] of the mechanisation at ``t_s``, interpolated."""
         hist = self._disp_hist
         prev_t, prev_d = hist[0]
         if t_s <= prev_t:
