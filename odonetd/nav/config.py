@@ -450,7 +450,7 @@ class NavConfig:
 
     imu: ImuNoiseConfig = section(ImuNoiseConfig, "IMU noise and bias model")
     lever_arms: LeverArmConfig = section(LeverArmConfig, "lever arms from the IMU, vehicle frame")
-    gnss: GnssUpdateConfig = section(GnssUpdateConfig, "GNSS position update")
+    gnss: GnssUpdateConfig = section(GnssUpdateConfig, "GNSS position and velocity updates")
     nhc: NhcConfig = section(NhcConfig, "non-holonomic constraint")
     odometer: OdometerConfig = section(OdometerConfig, "forward speed updates (pseudo-odometer and wheel odometer)")
     zupt: ZuptConfig = section(ZuptConfig, "zero velocity and zero angular rate updates")

@@ -19,6 +19,7 @@ INPUT_COUNTERS = (
     "gate_inflations",  # lock-out escapes: covariance grown after gating.soft_after rejections (gating.inflate_kinds: a real wheel odometer, GNSS)
     "gnss_fix_type_refused",  # fix type not allowed
     "gnss_sd_too_large",  # reported (or fallback) std above gnss.max_sd_m
+    "gnss_velocity_sd_too_large",  # reported velocity std (sAcc) above gnss.velocity_max_sd_mps
     "gnss_sd_fallback",  # fix without std, configured fallback used
     "gnss_too_late",  # older than gnss.max_latency_s when it arrived (dropped)
     "gnss_resets",  # position/velocity reset to GNSS after a long rejection streak

@@ -51,15 +51,17 @@ def gnss_velocity(
     position): ``y = v_n + C_bn (omega_nb_b x l_b) - v_meas`` in NED m/s.
 
     Jacobian blocks: ``dv: I``; ``phi: [(C_bn (omega x l_b)) x]``; ``db_g: C_bn [l_b x]`` (the rate
-    is the gyro's less the bias estimate); the mounting's effect on the lever arm is left out.
+    is the gyro's less the bias estimate); ``mu: -C_bn [omega x] C_vb [l_v x]`` (columns y, z).
     """
-    l_b = C_bv.T @ lever_v
+    C_vb = C_bv.T
+    l_b = C_vb @ lever_v
     v_lever_n = C_bn @ np.cross(omega_nb_b, l_b)
     y = v_n_hat + v_lever_n - np.asarray(v_meas_n, dtype=float)
     H = np.zeros((3, ekf.N))
     np.fill_diagonal(H[:, ekf.VEL], 1.0)
     H[:, ekf.ATT] = _skew(v_lever_n)
     H[:, ekf.BG] = C_bn @ _skew(l_b)
+    H[:, ekf.MOUNT] = -(C_bn @ _skew(omega_nb_b) @ C_vb @ _skew(lever_v))[:, 1:3]
     return y, H, np.asarray(sd_mps, dtype=float) ** 2
 
 

@@ -132,7 +132,7 @@ REFUSAL_COUNTERS = (
     "gnss.fix.absurd", "gnss.fix.implausible", "gnss.fix.implausible_speed", "gnss.fix.implausible_height",
     "gnss.fix.implausible_sd", "gnss.fix.implausible_jump", "gnss.fix.null_island", "gnss.fix_duplicate",
     "gnss.fix_time_backwards", "gnss.fix_time_mismatch", "time.gnss_label_rejected", "nav.gated.gnss",
-    "nav.gnss_sd_too_large", "imu.saturated", "imu.stuck_axis", "imu.gaps", "imu.time_not_increasing",
+    "nav.gnss_sd_too_large", "nav.gated.gnss_velocity", "nav.gnss_velocity_sd_too_large", "imu.saturated", "imu.stuck_axis", "imu.gaps", "imu.time_not_increasing",
     "time.fw_time_backwards", "time.fw_time_leaps", "time.fw_resets", "nav.restarts", "imu.link.time_backwards",
     "imu.link.timeline_adopted", "imu.link.duplicate", "imu.out_of_range", "imu.non_finite", "core.exceptions",
 )

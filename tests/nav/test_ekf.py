@@ -110,6 +110,21 @@ def test_gnss_position_jacobian():
 
 
 @pytest.mark.parametrize("lever", [np.zeros(3), LEVER])
+def test_gnss_velocity_jacobian(lever):
+    v_meas = HAT.v_n + np.array([0.3, -0.2, 0.1])
+    sd = np.full(3, 0.05)
+
+    def h(st, C_bv, s, o):
+        return updates.gnss_velocity(st.v_n, st.C_bn, C_bv, OMEGA_M - st.b_g, lever, v_meas, sd)[0]
+
+    y, H, r = updates.gnss_velocity(HAT.v_n, HAT.C_bn, C_BV, OMEGA_M - HAT.b_g, lever, v_meas, sd)
+    # value: the antenna's velocity v_n + C_bn (omega x l_b) less the measured one
+    expect = HAT.v_n + HAT.C_bn @ np.cross(OMEGA_M - HAT.b_g, C_BV.T @ lever) - v_meas
+    assert np.allclose(y, expect, atol=1e-12) and np.allclose(r, sd**2)
+    _check(_numeric_H(h), H)
+
+
+@pytest.mark.parametrize("lever", [np.zeros(3), LEVER])
 def test_wheel_velocity_jacobian(lever):
     def h(st, C_bv, s, o):
         return updates.wheel_velocity_v(st.v_n, st.C_bn, C_bv, OMEGA_M - st.b_g, lever)[0]

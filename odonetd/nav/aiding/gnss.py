@@ -229,6 +229,7 @@ class GnssAiding:
             y -= v_lever
             H[:, ekf.ATT] = 0.0
             H[:, ekf.BG] = 0.0
+            H[:, ekf.MOUNT] = 0.0
             r += float(v_lever @ v_lever)
         self._update("gnss_velocity", y, H, r)
 

@@ -1,0 +1,82 @@
+"""A bridged IMU gap that the fixes recover from (the receiver's velocity as a measurement helps).
+
+The simulated urban loop (consumer MEMS, RTK at 5 Hz with velocity, the mounting and lever arms
+known), fed to the Navigator sample by sample:
+
+- the IMU falls silent for 1.6 s while the car changes speed (a logger's gap, as on the KITTI
+  drives): the bridge holds the velocity, so it is off by what the car did meanwhile. The fixes
+  after the gap must be taken again at once (not left out as a GNSS glitch for seconds) and the
+  speed be right within a second. Both fail with the velocity update off and the bridge's
+  velocity variance at zero (``imu.gap_accel_mps2``), the code before them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from odonetd.nav.config import GnssUpdateConfig, ImuNoiseConfig
+from odonetd.nav.navigator import Navigator
+from odonetd.sim import GnssConfig, ImuErrors, simulate
+
+from nav_simrun import config_for
+
+GAP_S = 1.6
+
+
+def _sim():
+    return simulate("urban_loop", ImuErrors.consumer_mems(), GnssConfig(), mounting=np.radians([0.0, 2.0, -3.0]),
+                    rate_hz=50.0, seed=5)  # fmt: skip
+
+
+def _gap_start(res) -> float:
+    """The first instant after 60 s where the speed changes by >= 2 m/s over the gap, while driving."""
+    t, v = res.t_s, res.truth.speed_mps
+    n = int(round(GAP_S * 50))
+    dv = np.abs(v[n:] - v[:-n])
+    k = np.flatnonzero((t[:-n] > 60.0) & (dv >= 2.0) & (v[:-n] > 2.0))
+    assert k.size, "the urban loop has no speed change of 2 m/s within the gap's length"
+    return float(t[k[0]])
+
+
+def _run(res, velocity: bool, gap_accel: float, gap: tuple[float, float] | None):
+    """(navigator, times, forward speed error per sample, GNSS fixes taken so far), GNSS fed at
+    its time of validity."""
+    imu = ImuNoiseConfig(gap_accel_mps2=gap_accel)
+    nav = Navigator(config_for(res, status="fine", gnss=GnssUpdateConfig(velocity=velocity), imu=imu))
+    t, W, F, v = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b, res.truth.speed_mps
+    gi = 0
+    ts, err, accepted = [], [], []
+    for k in range(t.size):
+        while gi < len(res.gnss) and res.gnss[gi].t_s <= t[k]:
+            nav.add_gnss(res.gnss[gi])
+            gi += 1
+        if gap is not None and gap[0] <= t[k] < gap[1]:
+            continue  # the IMU is silent (the fixes are queued until it is back)
+        nav.set_stationary(t[k], bool(v[k] < 0.01))
+        nav.add_imu(t[k], W[k], F[k])
+        s = nav.speed_solution
+        if s is not None and s.initialised:
+            ts.append(t[k])
+            err.append(s.speed_mps - v[k])
+            accepted.append(nav.health.updates["gnss"].accepted)
+    return nav, np.array(ts), np.array(err), np.array(accepted)
+
+
+def test_the_fixes_after_a_bridged_imu_gap_are_taken_at_once():
+    res = _sim()
+    t_gap = _gap_start(res)
+    gap = (t_gap, t_gap + GAP_S)
+    figures = {}
+    for label, velocity, accel in (("now", True, 2.0), ("before", False, 0.0)):
+        nav, t, err, acc = _run(res, velocity, accel, gap)
+        after = (t >= gap[1]) & (t < gap[1] + 3.0)
+        taken = int(acc[after][-1] - acc[after][0])  # fixes taken in the 3 s after the gap (15 sent)
+        settled = (t >= gap[1] + 1.0) & (t < gap[1] + 3.0)
+        worst = float(np.max(np.abs(err[settled])))
+        figures[label] = (taken, worst, nav.health.counters["gnss_steps"])
+    print(f"\nIMU gap of {GAP_S} s at {t_gap:.1f} s: fixes taken in the 3 s after it, worst speed error 1-3 s "
+          f"after it, GNSS steps: now {figures['now']}, before {figures['before']}")
+    taken, worst, _ = figures["now"]
+    assert taken >= 13 and worst < 0.3
+    taken0, worst0, _ = figures["before"]
+    assert taken0 < 13 or worst0 >= 0.3  # the code before: a lock-out or a wrong speed after the gap
