@@ -161,7 +161,9 @@ class CoreConfig:
         10.0, lo=0.0, hi=600.0, unit="s", doc="wait this long for PPS sync before navigating on coarse time"
     )
     max_imu_gap_s: float = param(
-        0.5, lo=0.03, hi=60.0, unit="s", doc="an IMU gap longer than this restarts the navigation filter"
+        0.5, lo=0.03, hi=60.0, unit="s",
+        doc="an IMU gap longer than this flags the speed degraded for core.fault_hold_s (counted imu.gaps; "
+        "the filter bridges it, nav.imu.max_gap_s)",
     )
     max_fix_age_s: float = param(
         1.0, lo=0.05, hi=60.0, unit="s", doc="a fix older (or newer) than this against IMU time is dropped"

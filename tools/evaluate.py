@@ -48,6 +48,7 @@ from odonetlab.evaluation.tables import jsonable
 from odonetlab.splits import SplitError, select_split
 
 DEFAULT_MODEL = Path("models/odonet.onnx")
+CLEAN_RTK = "clean-rtk"  # --pool: the drives with clean RTK (odonetlab/evaluation/gnss_quality.py)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -187,6 +188,20 @@ def cmd_speed(args: argparse.Namespace, drives: list[Drive]) -> int:
     return 0
 
 
+def pool_drives(patterns: list[str], drives: list[Drive]) -> list[str]:
+    """``--pool``: ``clean-rtk`` names the drives whose GNSS is clean RTK
+    (:mod:`odonetlab.evaluation.gnss_quality`), the other patterns match names (:func:`pool_names`)."""
+    from odonetlab.evaluation.gnss_quality import clean_rtk_drives
+
+    names = [d.name for d in drives]
+    picked = set(clean_rtk_drives(drives)) if CLEAN_RTK in patterns else set()
+    rest = [p for p in patterns if p != CLEAN_RTK]
+    if CLEAN_RTK in patterns and not picked:
+        raise ValueError(f"--pool {CLEAN_RTK}: none of the {len(names)} drive(s) to score has clean RTK")
+    picked |= set(pool_names(rest, names)) if rest else set()
+    return [n for n in names if n in picked]
+
+
 def pool_names(patterns: list[str], names: list[str]) -> list[str]:
     """The drives of ``--pool``: those whose names match one of ``patterns`` (shell wildcards);
     a pattern that matches none of the drives to score is refused before the work starts."""
@@ -275,8 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("speed", help="speed errors against the reference speed (all GNSS used)")
     common(p)
     p.add_argument("--pool", nargs="+", metavar="NAME", default=None,
-                   help="also the figures pooled over the drives matching these names or shell wildcards, e.g. "
-                   "the drives with clean RTK: --pool wid_trial02 wid_trial08 gnssimu_drive0708a 'kitti_*'")  # fmt: skip
+                   help="also the figures pooled over the drives matching these names or shell wildcards; "
+                   f"{CLEAN_RTK!r}: the drives whose fixes are all RTK fixed and do not jump "
+                   "(odonetlab/evaluation/gnss_quality.py)")  # fmt: skip
     p.set_defaults(func=cmd_speed)
     p = sub.add_parser("outages", help="position error in mimic GNSS outages, three aiding modes")
     common(p)
@@ -315,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     for note in notes:
         _progress(f"split: {note}")
     try:
-        args.pool_drives = pool_names(args.pool, [d.name for d in drives]) if getattr(args, "pool", None) else None
+        args.pool_drives = pool_drives(args.pool, drives) if getattr(args, "pool", None) else None
     except ValueError as exc:
         print(f"evaluate.py: {_one_line(exc)}", file=sys.stderr)
         return 2
