@@ -94,7 +94,9 @@ class GnssUpdateConfig:
     )
     timeout_s: float = param(2.0, lo=0.1, hi=60.0, unit="s", doc="fusion mode is dead_reckoning after this without a used fix")
     velocity: bool = param(
-        True, doc="use the receiver's velocity (NAV-PVT velN/velE/velD) as a measurement beside the position"
+        False, doc="use the receiver's velocity (NAV-PVT velN/velE/velD) as a measurement beside the position "
+        "(off: it made the 60 s outages after the validation drives' GNSS worse, and a saturated IMU's recovery "
+        "slower, docs/results.md)"
     )
     velocity_fallback_sd_mps: float = param(
         0.1, lo=0.001, hi=10.0, unit="m/s", doc="std assumed for a velocity without its accuracy (sAcc 0)"

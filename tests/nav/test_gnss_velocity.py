@@ -1,4 +1,4 @@
-"""A bridged IMU gap that the fixes recover from (the receiver's velocity as a measurement helps).
+"""A bridged IMU gap that the fixes recover from, with and without the receiver's velocity as a measurement.
 
 The simulated urban loop (consumer MEMS, RTK at 5 Hz with velocity, the mounting and lever arms
 known), fed to the Navigator sample by sample:
@@ -6,8 +6,9 @@ known), fed to the Navigator sample by sample:
 - the IMU falls silent for 1.6 s while the car changes speed (a logger's gap, as on the KITTI
   drives): the bridge holds the velocity, so it is off by what the car did meanwhile. The fixes
   after the gap must be taken again at once (not left out as a GNSS glitch for seconds) and the
-  speed be right within a second. Both fail with the velocity update off and the bridge's
-  velocity variance at zero (``imu.gap_accel_mps2``), the code before them.
+  speed be right within a second, with the shipped configuration and with the velocity update
+  on (``gnss.velocity``). Both fail with the bridge's velocity variance at zero
+  (``imu.gap_accel_mps2``) and the velocity update off, the code before them.
 """
 
 from __future__ import annotations
@@ -67,7 +68,8 @@ def test_the_fixes_after_a_bridged_imu_gap_are_taken_at_once():
     t_gap = _gap_start(res)
     gap = (t_gap, t_gap + GAP_S)
     figures = {}
-    for label, velocity, accel in (("now", True, 2.0), ("before", False, 0.0)):
+    shipped = GnssUpdateConfig().velocity, ImuNoiseConfig().gap_accel_mps2
+    for label, velocity, accel in (("now", *shipped), ("with the velocity", True, shipped[1]), ("before", False, 0.0)):
         nav, t, err, acc = _run(res, velocity, accel, gap)
         after = (t >= gap[1]) & (t < gap[1] + 3.0)
         taken = int(acc[after][-1] - acc[after][0])  # fixes taken in the 3 s after the gap (15 sent)
@@ -75,8 +77,9 @@ def test_the_fixes_after_a_bridged_imu_gap_are_taken_at_once():
         worst = float(np.max(np.abs(err[settled])))
         figures[label] = (taken, worst, nav.health.counters["gnss_steps"])
     print(f"\nIMU gap of {GAP_S} s at {t_gap:.1f} s: fixes taken in the 3 s after it, worst speed error 1-3 s "
-          f"after it, GNSS steps: now {figures['now']}, before {figures['before']}")
-    taken, worst, _ = figures["now"]
-    assert taken >= 13 and worst < 0.3
+          f"after it, GNSS steps: {figures}")
+    for label in ("now", "with the velocity"):
+        taken, worst, _ = figures[label]
+        assert taken >= 13 and worst < 0.3, (label, figures[label])
     taken0, worst0, _ = figures["before"]
     assert taken0 < 13 or worst0 >= 0.3  # the code before: a lock-out or a wrong speed after the gap
