@@ -95,8 +95,8 @@ class GnssUpdateConfig:
     timeout_s: float = param(2.0, lo=0.1, hi=60.0, unit="s", doc="fusion mode is dead_reckoning after this without a used fix")
     velocity: bool = param(
         False, doc="use the receiver's velocity (NAV-PVT velN/velE/velD) as a measurement beside the position "
-        "(off: it made the 60 s outages after the validation drives' GNSS worse, and a saturated IMU's recovery "
-        "slower, docs/results.md)"
+        "(off by default: a velocity that disagrees with the positions pulls the filter off the fixes that "
+        "outages start from, and slows the recovery from IMU faults; docs/results.md)"
     )
     velocity_fallback_sd_mps: float = param(
         0.1, lo=0.001, hi=10.0, unit="m/s", doc="std assumed for a velocity without its accuracy (sAcc 0)"

@@ -42,7 +42,7 @@ _LOCKOUT = ("KITTI: GNSS-aided share below 90 % after the first minute: the gate
 KNOWN_MISSES = {
     "kitti_0926_0022": _LOCKOUT, "kitti_0929_0071": _LOCKOUT, "kitti_0930_0033": _LOCKOUT,
     "kitti_0926_0087": "KITTI, started in motion on a straight road: heading found only at 67 s, frames invalid till then",
-    "kitti_0930_0028": "KITTI: bus speed RMSE 0.35 m/s after the first minute, GNSS-aided 77 %; its GNSS (the OXTS "
+    "kitti_0930_0028": "KITTI: bus speed RMSE 0.39 m/s after the first minute, GNSS-aided 78 %; its GNSS (the OXTS "
     "blend, also its reference) jumps by up to 2.7 m and 7.6 m in height (not clean RTK: odonetlab/evaluation/gnss_quality.py)",
     "wid_trial06": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.33 m/s; mounting stays coarse",
     "wid_trial07": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.32 m/s",
