@@ -57,9 +57,11 @@ class ImuNoiseConfig:
         0.1, lo=0.001, hi=5.0, unit="s", doc="an IMU gap longer than this is not integrated across (counted)"
     )
     gap_accel_mps2: float = param(
-        2.0, lo=0.0, hi=20.0, unit="m/s^2",
+        0.0, lo=0.0, hi=20.0, unit="m/s^2",
         doc="the horizontal acceleration the vehicle may have had through such a gap: the velocity's "
-        "std grows by it times the gap's length (the bridge holds the velocity)",
+        "std grows by it times the gap's length (the bridge holds the velocity). 0 (off by default): "
+        "after an unplugged IMU and GNSS the pseudo-odometer then pulls the uncertain velocity before the "
+        "fixes return, and the recovery takes longer (docs/results.md)",
     )
 
 

@@ -6,9 +6,10 @@ known), fed to the Navigator sample by sample:
 - the IMU falls silent for 1.6 s while the car changes speed (a logger's gap, as on the KITTI
   drives): the bridge holds the velocity, so it is off by what the car did meanwhile. The fixes
   after the gap must be taken again at once (not left out as a GNSS glitch for seconds) and the
-  speed be right within a second, with the shipped configuration and with the velocity update
-  on (``gnss.velocity``). Both fail with the bridge's velocity variance at zero
-  (``imu.gap_accel_mps2``) and the velocity update off, the code before them.
+  speed be right within a second with the bridge's velocity variance (``imu.gap_accel_mps2`` 2 m/s^2),
+  with and without the velocity update (``gnss.velocity``). Both fail with that variance at zero
+  and the velocity update off: the shipped configuration (both are off by default; docs/results.md
+  says why).
 """
 
 from __future__ import annotations
@@ -68,8 +69,8 @@ def test_the_fixes_after_a_bridged_imu_gap_are_taken_at_once():
     t_gap = _gap_start(res)
     gap = (t_gap, t_gap + GAP_S)
     figures = {}
-    shipped = GnssUpdateConfig().velocity, ImuNoiseConfig().gap_accel_mps2
-    for label, velocity, accel in (("now", *shipped), ("with the velocity", True, shipped[1]), ("before", False, 0.0)):
+    assert ImuNoiseConfig().gap_accel_mps2 == 0.0 and not GnssUpdateConfig().velocity  # both off as shipped
+    for label, velocity, accel in (("now", False, 2.0), ("with the velocity", True, 2.0), ("before", False, 0.0)):
         nav, t, err, acc = _run(res, velocity, accel, gap)
         after = (t >= gap[1]) & (t < gap[1] + 3.0)
         taken = int(acc[after][-1] - acc[after][0])  # fixes taken in the 3 s after the gap (15 sent)
