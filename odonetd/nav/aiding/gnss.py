@@ -5,7 +5,7 @@
 - the position update at the fix's time of validity, late fixes included: the position it is
   compared with is the current estimate less the mechanisation's displacement since the fix time
   (the displacement history kept here), and its Jacobian maps the velocity error over that interval;
-- the velocity update (``gnss.velocity``) after it, with the receiver's velocity at the same time
+- the velocity update (``gnss.velocity``, off by default) after it, the receiver's velocity then
   (the current velocity less the mechanisation's change since then, from the same history);
 - glitches: a step of the innovation between consecutive fixes larger than the INS can drift in
   that time leaves the fixes out until one is back in the gate;
