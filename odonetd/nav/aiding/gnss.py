@@ -5,8 +5,8 @@
 - the position update at the fix's time of validity, late fixes included: the position it is
   compared with is the current estimate less the mechanisation's displacement since the fix time
   (the displacement history kept here), and its Jacobian maps the velocity error over that interval;
-- the velocity update (``gnss.velocity``, off by default) after it, the receiver's velocity then
-  (the current velocity less the mechanisation's change since then, from the same history);
+- the velocity update after it (``gnss.velocity``, off by default): the receiver's velocity against
+  the current velocity less the mechanisation's change since the fix time (the same history);
 - glitches: a step of the innovation between consecutive fixes larger than the INS can drift in
   that time leaves the fixes out until one is back in the gate;
 - resets: a component refused for ``gating.gnss_reset_after_s`` says the filter, not the receiver,
