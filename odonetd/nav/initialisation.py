@@ -218,7 +218,7 @@ class Initialisation:
         self._inc_prev = Increment.zero()
         self._omega_corr = np.array(sample.omega_ib_b) - self._state.b_g
         self._disp_hist.clear()
-        self._disp_hist.append((sample.t_s, np.concatenate((self._disp, self._state.v_n))))
+        self._disp_hist.append((sample.t_s, self._history_entry(self._state.v_n)))
         self._align_imu.clear()
 
     def _course_ok(self, t_s: float, v_n: Array) -> bool:

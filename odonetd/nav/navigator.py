@@ -439,7 +439,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         d_ned = self._state.v_n * dt
         self._state = self._state.replace(t_s=sample.t_s, llh=self._state.llh + ned_to_dllh(self._state.llh, d_ned))
         self._disp = self._disp + d_ned  # late fixes are compared through the displacement history
-        self._disp_hist.append((sample.t_s, np.concatenate((self._disp, self._state.v_n))))
+        self._disp_hist.append((sample.t_s, self._history_entry(self._state.v_n)))
         # the innovation may step across a bridged gap: that is the bridge's prediction, not a GNSS glitch
         self._gnss_prev = None
         self._imu_prev = sample

@@ -64,7 +64,8 @@ class GnssAiding:
         self._fixes: deque[GnssFix] = deque(maxlen=64)
         self._vel_hist: deque[tuple[float, Array]] = deque(maxlen=16)  # (t, GNSS velocity estimate)
         self._gnss_speed: tuple[float, float] | None = None  # (t, speed) of the latest GNSS velocity
-        # mechanisation history for late fixes: (t, [cumulative NED displacement, NED velocity])
+        # mechanisation history for late fixes: (t, cumulative NED displacement, with the NED
+        # velocity appended where the velocity update needs it: _history_entry)
         self._disp = np.zeros(3)
         self._disp_hist: deque[tuple[float, Array]] = deque()
 
@@ -76,7 +77,7 @@ class GnssAiding:
         e0, e1, e2 = self._disp.tolist()
         self._disp = np.array((e0 + (lat1 - lat0) * (rm + h0), e1 + (lon1 - lon0) * (rn + h0) * math.cos(lat0), e2 - (h1 - h0)))
         hist = self._disp_hist
-        hist.append((new.t_s, np.concatenate((self._disp, new.v_n))))
+        hist.append((new.t_s, self._history_entry(new.v_n)))
         t_keep = new.t_s - self.cfg.gnss.max_latency_s - 0.1
         while hist[0][0] < t_keep:
             hist.popleft()
@@ -268,8 +269,12 @@ class GnssAiding:
         whether or not the gate let it in: GNSS, not the pseudo-odometer, is to correct the velocity."""
         return self._state.t_s - self._t_last_fix_ok <= self.cfg.odometer.hold_after_gnss_s
 
+    def _history_entry(self, v_n: Array) -> Array:
+        """What the history keeps of one step: the displacement, and the velocity when ``gnss.velocity``."""
+        return np.concatenate((self._disp, v_n)) if self.cfg.gnss.velocity else self._disp
+
     def _history_at(self, t_s: float) -> Array:
-        """[cumulative NED displacement, NED velocity] of the mechanisation at ``t_s``, interpolated."""
+        """The history's entry (:meth:`_history_entry`) at ``t_s``, interpolated."""
         hist = self._disp_hist
         prev_t, prev_d = hist[0]
         if t_s <= prev_t:
