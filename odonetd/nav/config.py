@@ -57,11 +57,15 @@ class ImuNoiseConfig:
         0.1, lo=0.001, hi=5.0, unit="s", doc="an IMU gap longer than this is not integrated across (counted)"
     )
     gap_accel_mps2: float = param(
-        0.0, lo=0.0, hi=20.0, unit="m/s^2",
+        2.0, lo=0.0, hi=20.0, unit="m/s^2",
         doc="the horizontal acceleration the vehicle may have had through such a gap: the velocity's "
-        "std grows by it times the gap's length (the bridge holds the velocity). 0 (off by default): "
-        "after an unplugged IMU and GNSS the pseudo-odometer then pulls the uncertain velocity before the "
-        "fixes return, and the recovery takes longer (docs/results.md)",
+        "std grows by it times the gap's length (the bridge holds the velocity)",
+    )
+    gap_rate_deg_per_s: tuple[float, float] = param(
+        (2.0, 6.0), lo=0.0, hi=1000.0, unit="deg/s",
+        doc="the (level, heading) angular rate the vehicle may have had through such a gap: the tilt's and the "
+        "heading's std grow by it times the gap's length, as the bridge holds the attitude (a car's RMS "
+        "pitch/roll and yaw rates)",
     )
 
 
@@ -255,6 +259,14 @@ class GatingConfig:
         doc="a GNSS innovation that steps by more than this (or 5 sigma) between consecutive fixes marks a "
         "glitch: whole fixes are left out until one passes the gate in every component (or gnss_glitch_s)",
     )
+    gnss_drift_steps: int = param(
+        3,
+        lo=0,
+        hi=1000,
+        doc="this many consecutive GNSS steps (gnss_step_m), each within gnss_step_m of the one before, are the "
+        "filter's velocity off, not a receiver's jump: position and velocity are reset to GNSS at once (counted "
+        "gnss_drift_resets; 0: never). As after an IMU and GNSS gap, the fixes back while the velocity is not",
+    )
     gnss_glitch_s: float = param(
         3.0,
         lo=0.0,
@@ -263,21 +275,22 @@ class GatingConfig:
         doc="after a glitch, fixes are left out at most this long; then gated (and soft-used) again",
     )
     inflate_kinds: tuple[str, ...] = param(
-        ("wheel_odo", "wheel_line"),
-        doc="update kinds whose run of soft_after rejections means the FILTER is off (a real wheel odometer): "
-        "the next one grows the variance of what it measures (a speed the velocity, a fix its position axis) "
-        "until its NIS is just below the gate and is then used with its own variance (inflating R instead "
-        "gives a gain near zero: a lock-out); counted gate_inflations. 'gnss' may be added: a run of rejected "
-        "fixes that follows no glitch and began inside gnss_escape_onset_nis is then taken back (off by "
-        "default: on a validation drive whose GNSS jumps it kept the filter locked out into an outage)",
+        ("wheel_odo", "wheel_line", "gnss"),
+        doc="update kinds whose run of soft_after rejections means the FILTER is off: the next one grows the "
+        "variance of what it measures (a speed the velocity, a fix its position axis) until its NIS is just "
+        "below the gate and is then used with its own variance (inflating R instead gives a gain near zero: a "
+        "lock-out); counted gate_inflations. For 'gnss' (consistent fixes refused by a filter whose own "
+        "states went wrong) only components within gnss_escape_max_m, and the consistency alarm then stands "
+        "(frames degraded) until fixes pass the gate again",
     )
-    gnss_escape_onset_nis: float = param(
-        100.0,
-        lo=1.0,
-        hi=1e9,
-        doc="with 'gnss' in inflate_kinds, its lock-out escape takes a run of rejections only where its first one "
-        "had a NIS below this (100: 10 sigma, twice the GNSS gate's): a filter drifting from consistent fixes "
-        "leaves the gate gradually, a receiver's jump at once",
+    gnss_escape_max_m: float = param(
+        5.0,
+        lo=0.0,
+        hi=1e6,
+        unit="m",
+        doc="the GNSS lock-out escape takes back only components whose innovation is within this: what a filter "
+        "off by integrity.inflate_velocity_sd_mps drifts in gnss_reset_after_s (0.5 m/s x 10 s); a receiver "
+        "further off has jumped, and is left to the reset",
     )
     inflate_at_once_kinds: tuple[str, ...] = param(
         ("wheel_line",),

@@ -24,6 +24,7 @@ INPUT_COUNTERS = (
     "gnss_too_late",  # older than gnss.max_latency_s when it arrived (dropped)
     "gnss_resets",  # position/velocity reset to GNSS after a long rejection streak
     "gnss_steps",  # GNSS glitches: the innovation stepped between fixes (fixes left out until back in the gate)
+    "gnss_drift_resets",  # position/velocity reset to GNSS: the innovation stepped along one line (the filter's velocity off)
     "speed_bad",  # non-finite or negative std speed (skipped)
     "speed_too_late",  # older than odometer.max_age_s (dropped)
     "speed_before_init",  # arrived before the filter was aligned (dropped)

@@ -126,6 +126,15 @@ class IntegrityMonitor:
             while self._whole and self._whole[0] < t_s - self.cfg.clear_s:
                 self._whole.popleft()
 
+    def flag(self, t_s: float) -> bool:
+        """An inconsistency the navigator saw itself (fixes stepping away along one line: its velocity
+        off): latched as a window over its bound is, until GNSS confirms the filter. True at onset."""
+        onset = not self._alarm
+        self._t_bad = t_s
+        self._whole.clear()
+        self._alarm = True
+        return onset
+
     def reset(self) -> None:
         """The filter was re-initialised (from GNSS): the window is of the old solution."""
         self._nhc.clear()

@@ -426,7 +426,8 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         self._ekf.condition(self._steps % self.cfg.covariance.pd_check_every == 0)
 
     def _bridge_gap(self, sample: ImuSample) -> None:
-        """A gap too long to integrate: hold the solution, grow the covariance, restart increments."""
+        """A gap too long to integrate: hold the solution, grow the covariance by what the vehicle may
+        have done meanwhile (moved, sped up, turned), restart increments."""
         dt = sample.t_s - self._imu_prev.t_s
         while self._events and self._events[0][0] <= sample.t_s:
             t_e, _, kind, payload = heapq.heappop(self._events)
@@ -435,6 +436,9 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         var = q * dt
         var[ekf.POS] = (self._state.v_n ** 2 + 1.0) * dt * dt
         var[ekf.VEL_H] += (self.cfg.imu.gap_accel_mps2 * dt) ** 2  # the car braked or sped up unseen
+        rate_level, rate_heading = self.cfg.imu.gap_rate_deg_per_s
+        var[ekf.LEVEL] += (rate_level * DEG * dt) ** 2  # ... pitched or rolled
+        var[ekf.HEADING] += (rate_heading * DEG * dt) ** 2  # ... and turned
         self._ekf.add_noise(var)
         d_ned = self._state.v_n * dt
         self._state = self._state.replace(t_s=sample.t_s, llh=self._state.llh + ned_to_dllh(self._state.llh, d_ned))

@@ -37,15 +37,10 @@ DBC = Path(__file__).resolve().parents[2] / "firmware_protocol" / "odonetd.dbc"
 SETTLE_S = 60.0
 # Drives on which the box from nothing misses a target today (docs/results.md has the figures):
 # expected failures, listed by name so that a fix shows as XPASS.
-_LOCKOUT = ("KITTI: GNSS-aided share below 90 % after the first minute: the gate refuses consistent fixes for "
-            "seconds at a time (the lock-out escape, gating.inflate_kinds 'gnss', is off by default)")
 KNOWN_MISSES = {
-    "kitti_0926_0022": _LOCKOUT, "kitti_0929_0071": _LOCKOUT, "kitti_0930_0033": _LOCKOUT,
     "kitti_0926_0087": "KITTI, started in motion on a straight road: heading found only at 67 s, frames invalid till then",
-    "kitti_0930_0028": "KITTI: bus speed RMSE 0.39 m/s after the first minute, GNSS-aided 78 %; its GNSS (the OXTS "
-    "blend, also its reference) jumps by up to 2.7 m and 7.6 m in height (not clean RTK: odonetlab/evaluation/gnss_quality.py)",
     "wid_trial06": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.33 m/s; mounting stays coarse",
-    "wid_trial07": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.32 m/s",
+    "wid_trial07": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.31 m/s",
 }  # fmt: skip
 RESULTS: dict[str, dict] = {}
 

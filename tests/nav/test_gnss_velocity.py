@@ -7,16 +7,17 @@ known), fed to the Navigator sample by sample:
   drives): the bridge holds the velocity, so it is off by what the car did meanwhile. The fixes
   after the gap must be taken again at once (not left out as a GNSS glitch for seconds) and the
   speed be right within a second with the bridge's velocity variance (``imu.gap_accel_mps2`` 2 m/s^2),
-  with and without the velocity update (``gnss.velocity``). Both fail with that variance at zero
-  and the velocity update off: the shipped configuration (both are off by default; docs/results.md
-  says why).
+  with and without the velocity update (``gnss.velocity``, off by default; docs/results.md says
+  why), and with either that variance or the reset that follows fixes stepping along one line
+  (``gating.gnss_drift_steps``: the filter's velocity off) alone. Without both (the code before)
+  the fixes are refused or the speed is wrong.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from odonetd.nav.config import GnssUpdateConfig, ImuNoiseConfig
+from odonetd.nav.config import GatingConfig, GnssUpdateConfig, ImuNoiseConfig
 from odonetd.nav.navigator import Navigator
 from odonetd.sim import GnssConfig, ImuErrors, simulate
 
@@ -40,11 +41,12 @@ def _gap_start(res) -> float:
     return float(t[k[0]])
 
 
-def _run(res, velocity: bool, gap_accel: float, gap: tuple[float, float] | None):
+def _run(res, velocity: bool, gap_accel: float, gap: tuple[float, float] | None, drift_steps: int = 3):
     """(navigator, times, forward speed error per sample, GNSS fixes taken so far), GNSS fed at
     its time of validity."""
     imu = ImuNoiseConfig(gap_accel_mps2=gap_accel)
-    nav = Navigator(config_for(res, status="fine", gnss=GnssUpdateConfig(velocity=velocity), imu=imu))
+    nav = Navigator(config_for(res, status="fine", gnss=GnssUpdateConfig(velocity=velocity), imu=imu,
+                               gating=GatingConfig(gnss_drift_steps=drift_steps)))
     t, W, F, v = res.t_s, res.imu.omega_ib_b, res.imu.f_ib_b, res.truth.speed_mps
     gi = 0
     ts, err, accepted = [], [], []
@@ -69,9 +71,12 @@ def test_the_fixes_after_a_bridged_imu_gap_are_taken_at_once():
     t_gap = _gap_start(res)
     gap = (t_gap, t_gap + GAP_S)
     figures = {}
-    assert ImuNoiseConfig().gap_accel_mps2 == 0.0 and not GnssUpdateConfig().velocity  # both off as shipped
-    for label, velocity, accel in (("now", False, 2.0), ("with the velocity", True, 2.0), ("before", False, 0.0)):
-        nav, t, err, acc = _run(res, velocity, accel, gap)
+    assert ImuNoiseConfig().gap_accel_mps2 == 2.0 and not GnssUpdateConfig().velocity  # as shipped
+    assert GatingConfig().gnss_drift_steps == 3
+    variants = (("now", False, 2.0, 3), ("with the velocity", True, 2.0, 3), ("the variance alone", False, 2.0, 0),
+                ("the drift reset alone", False, 0.0, 3), ("before", False, 0.0, 0))
+    for label, velocity, accel, drift in variants:
+        nav, t, err, acc = _run(res, velocity, accel, gap, drift)
         after = (t >= gap[1]) & (t < gap[1] + 3.0)
         taken = int(acc[after][-1] - acc[after][0])  # fixes taken in the 3 s after the gap (15 sent)
         settled = (t >= gap[1] + 1.0) & (t < gap[1] + 3.0)
@@ -79,7 +84,7 @@ def test_the_fixes_after_a_bridged_imu_gap_are_taken_at_once():
         figures[label] = (taken, worst, nav.health.counters["gnss_steps"])
     print(f"\nIMU gap of {GAP_S} s at {t_gap:.1f} s: fixes taken in the 3 s after it, worst speed error 1-3 s "
           f"after it, GNSS steps: {figures}")
-    for label in ("now", "with the velocity"):
+    for label in ("now", "with the velocity", "the variance alone", "the drift reset alone"):
         taken, worst, _ = figures[label]
         assert taken >= 13 and worst < 0.3, (label, figures[label])
     taken0, worst0, _ = figures["before"]

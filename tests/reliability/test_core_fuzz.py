@@ -95,13 +95,10 @@ def test_every_absurd_fix_is_refused_and_counted(reports):
 
 
 # Windows that miss today, with the measured reason (docs/results.md): expected failures by name,
-# so that a fix shows as XPASS.
-_LOCKOUT = ("the window falls where the filter locks itself out of clean fixes: in the clean run too it "
-            "refuses the fixes of 148-156 s while its speed drifts 0.5 m/s from the reference with a std of "
-            "0.05 m/s; without this window's fixes it is not back within the horizon, and the next window "
-            "dead-reckons from that state (the model trained on this drive, shipped before, held the speed there)")
-RECOVERY_MISSES = {"gnss: time +100 s": _LOCKOUT}
-SILENT_WRONG_MISSES = {"gnss: time -30 s": _LOCKOUT}
+# so that a fix shows as XPASS. None since the GNSS lock-out escape is on (the two GNSS windows at
+# 148-164 s fell where the filter had locked itself out of clean fixes).
+RECOVERY_MISSES: dict[str, str] = {}
+SILENT_WRONG_MISSES: dict[str, str] = {}
 
 
 def _window(reports, name: str):

@@ -5,9 +5,9 @@ is above the gate (``gating.nis_threshold``; ``gating.gnss_nis_threshold`` for G
 PX4 EKF2's GPS gate) is refused. A run of ``gating.soft_after`` rejections of one component says
 the filter, not the sensor, is off: the component is then soft-used, or (``gating.inflate_kinds``)
 the variance of what it measures is grown until it fits the gate: the velocity for a speed, the
-position axis for a GNSS fix (consistent fixes the position has left: the glitch check of
-:mod:`odonetd.nav.aiding.gnss` leaves a fix that steps out before it reaches the gate). The
-consistency monitor
+position axis for a GNSS fix (consistent fixes the position has left; a fix further off than
+``gating.gnss_escape_max_m`` is a receiver that jumped, left to the reset of
+:mod:`odonetd.nav.aiding.gnss`). The consistency monitor
 (:mod:`odonetd.nav.integrity`) watches the NIS of GNSS and NHC; an alarm inflates the velocity,
 attitude and gyro bias variances (Groves 2013, 17.3.3).
 """
@@ -38,10 +38,10 @@ class Gating:
         self._inflate_kinds = frozenset(g.inflate_kinds)
         self._inflate_at_once = frozenset(g.inflate_at_once_kinds)
         self._streaks: dict[str, Array] = {}  # consecutive rejections per update kind and component
-        self._onset_nis: dict[str, Array] = {}  # the NIS of each streak's first rejection
-        self._gnss_escape_onset = g.gnss_escape_onset_nis
+        self._gnss_escape_max = g.gnss_escape_max_m
         self._last_dx: Array | None = None
         self._last_nis: Array | None = None
+        self._last_inflated: Array | None = None  # components the last update took only after growing P
         self._integrity = IntegrityMonitor(cfg.integrity) if cfg.integrity.enabled else None
         self._integrity_failed = False
 
@@ -53,36 +53,32 @@ class Gating:
         r: Array,
         no_soft: Array | None = None,
         held: Array | None = None,
-        escape: bool = True,
     ) -> Array:
         """Gated update and feedback; returns the accepted-component mask (soft-used ones False).
 
         ``no_soft`` marks components that must not be soft-used even after a run of rejections;
-        ``held`` replaces the situation's held-state mask (:meth:`_held`) for this update;
-        ``escape`` False: a run of rejections is soft-used only, never escaped by
-        ``gating.inflate_kinds`` (the sensor, not the filter, is known to be off).
+        ``held`` replaces the situation's held-state mask (:meth:`_held`) for this update.
         """
         if held is None:
             held, _ = self._held()
         streak = self._streaks.get(kind)
         if streak is None or len(streak) != len(y):
             streak = self._streaks[kind] = np.zeros(len(y), dtype=int)
-            self._onset_nis[kind] = np.zeros(len(y))
-        onset = self._onset_nis[kind]
         # components rejected soft_after times in a row may be soft-used (None: none of them)
         soft = streak >= self._soft_after if self._soft_after > 0 and streak.max() >= self._soft_after else None
-        inflate = escape and kind in self._inflate_kinds
+        inflate = kind in self._inflate_kinds
         if kind in self._inflate_at_once:  # validated before it came: a rejection says the filter is off
             soft, inflate = np.ones(len(y), dtype=bool), True
         if soft is not None and no_soft is not None:
             soft = soft & ~no_soft
         gate = self._gate_gnss if kind in ("gnss", "gnss_velocity") else self._gate
+        self._last_inflated = None
         if soft is not None and soft.any() and inflate:
-            # a drifting filter leaves the gate gradually; a fix that left it at once is a receiver's
-            # jump (after a gap the glitch check does not see across): soft use only
-            rows = soft if kind != "gnss" else soft & (onset <= self._gnss_escape_onset)
+            # a fix further off than a drifting filter gets in the reset time is a receiver that
+            # jumped: soft use only, and the reset to GNSS decides (gnss.py)
+            rows = soft if kind != "gnss" else soft & (np.abs(y) <= self._gnss_escape_max)
             if rows.any():
-                self._inflate_for(kind, y, H, r, rows, gate)
+                self._last_inflated = self._inflate_for(kind, y, H, r, rows, gate)
                 soft = soft & ~rows  # the inflated components now fit the gate with their own variance
                 soft = soft if soft.any() else None
         dx, nis, acc = self._ekf.update(y, H, r, gate, held, soft)
@@ -98,9 +94,6 @@ class Gating:
             streak += 1
             streak[acc] = 0
             n_soft = 0
-        if kind == "gnss":  # the escape's onset test (5 Hz; nothing for the 50 Hz kinds)
-            started = streak == 1
-            onset[started] = nis[started]
         self._health.record(kind, self._state.t_s, float(nis.max()), gate, len(y), n_acc, n_soft)
         if dx is not None:
             self._feedback(dx)
@@ -131,11 +124,12 @@ class Gating:
         self._ekf.add_noise(np.maximum(target - np.diag(self._ekf.P), 0.0))
         self._health.count("integrity_inflations")
 
-    def _inflate_for(self, kind: str, y: Array, H: Array, r: Array, rows: Array, gate: float) -> None:
+    def _inflate_for(self, kind: str, y: Array, H: Array, r: Array, rows: Array, gate: float) -> Array:
         """Lock-out escape: for each of ``rows`` over the gate, grow the variances of the states the
         row measures directly until its NIS is just below the gate: the velocity for a speed, the
-        fix's own position axis for a GNSS fix (the other states keep theirs)."""
+        fix's own position axis for a GNSS fix (the other states keep theirs). Returns the rows grown."""
         P = self._ekf.P
+        grown = np.zeros(len(y), dtype=bool)
         for i in np.flatnonzero(rows):
             need = y[i] * y[i] / (0.99 * gate) - float(H[i] @ P @ H[i]) - r[i]
             var = np.zeros(ekf.N)
@@ -149,3 +143,5 @@ class Gating:
             if need > 0.0 and var.any():
                 self._ekf.add_noise(var)
                 self._health.count("gate_inflations")
+                grown[i] = True
+        return grown

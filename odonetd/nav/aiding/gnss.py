@@ -57,7 +57,8 @@ class GnssAiding:
         self._gnss_prev: tuple[float, Array] | None = None  # (t, a-posteriori innovation) of the last fix
         self._gnss_glitch = False  # fixes are left out until the innovation is back in the gate
         self._gnss_glitch_t = -math.inf
-        self._gnss_step_in_run = False  # a glitch since the last fix taken whole: no lock-out escape (gating.py)
+        self._gnss_step_rate: Array | None = None  # innovation step / interval at the last fix, when it stepped
+        self._gnss_drift_run = 0  # consecutive steps along one straight line (the filter's velocity off)
         self._t_last_gnss = -math.inf  # last fix used
         self._t_last_fix_ok = -math.inf  # last fix that could be used (see _gnss_arriving)
         self._gnss_reject_since: float | None = None
@@ -162,19 +163,39 @@ class GnssAiding:
         # again (or the reset below takes the new level after gating.gnss_reset_after_s).
         # The INS's drift over the interval includes its velocity uncertainty (large after a
         # bridged IMU gap, where the position alone then re-learns the velocity).
+        # A receiver that jumped steps once; a filter whose velocity is off steps at every fix by the
+        # same velocity times the interval. gating.gnss_drift_steps such steps in a row, each within
+        # gating.gnss_step_m of the one before, say the filter is off: reset to GNSS at once.
         prev = self._gnss_prev
         stepped = False
+        rate = None
         if prev is not None and fix.t_s - prev[0] < 1.5:
             dt_prev = fix.t_s - prev[0]
             drift_var = np.diagonal(self._ekf.P)[ekf.VEL] * dt_prev * dt_prev
             step_thr = np.maximum(self.cfg.gating.gnss_step_m, 5.0 * np.sqrt(2.0 * r + drift_var))
-            stepped = bool(np.any(np.abs(y - prev[1]) > step_thr))
+            step = y - prev[1]
+            stepped = bool(np.any(np.abs(step) > step_thr))
+            rate = step / dt_prev
+        if stepped and self._gnss_step_rate is not None and np.all(
+                np.abs(rate - self._gnss_step_rate) * dt_prev <= self.cfg.gating.gnss_step_m):
+            self._gnss_drift_run += 1
+        else:
+            self._gnss_drift_run = 1 if stepped else 0
+        self._gnss_step_rate = rate if stepped else None
+        if self._gnss_drift_run >= self.cfg.gating.gnss_drift_steps > 0 and v_est is not None:
+            # what drove the velocity off (an IMU fault, a gap) may have corrupted the attitude and
+            # biases too: the consistency alarm stands (frames degraded) until GNSS confirms the
+            # filter, and the reset inflates those states (integrity.recover)
+            self._health.count("gnss_drift_resets")
+            if self._integrity is not None and self._integrity.flag(st.t_s):
+                self._health.count("integrity_alarms")
+            self._reset_to_gnss(fix, sd, v_est)
+            return
         if stepped:
             if not self._gnss_glitch:
                 self._health.count("gnss_steps")
                 self._gnss_glitch_t = fix.t_s
             self._gnss_glitch = True
-            self._gnss_step_in_run = True
         if self._gnss_glitch:
             S = (H @ self._ekf.P * H).sum(axis=1) + r
             nis = y * y / S
@@ -185,14 +206,17 @@ class GnssAiding:
             self._health.record("gnss", st.t_s, float(nis.max()), self._gate_gnss, 3, 0)
             self._gnss_prev = (fix.t_s, y)
         else:
-            # the rejections that follow a glitch are of a receiver that jumped, not of a filter that
-            # drifted: soft use only, no lock-out escape, until a fix is taken whole again
-            accepted = self._update("gnss", y, H, r, escape=not self._gnss_step_in_run)
+            accepted = self._update("gnss", y, H, r)
             dx = self._last_dx
             self._gnss_prev = (fix.t_s, y - (H @ dx if dx is not None else 0.0))
             self._gnss_velocity(fix, age)
         if self._integrity is not None:
-            self._integrity.add_gnss(st.t_s, bool(accepted[:2].all()))
+            # a fix taken only after the lock-out escape grew the position's variance says the filter
+            # was off: the consistency alarm stands (frames degraded) until fixes pass the gate again
+            inflated = self._last_inflated is not None and bool(self._last_inflated[:2].any())
+            if inflated and self._integrity.flag(st.t_s):
+                self._health.count("integrity_alarms")
+            self._integrity.add_gnss(st.t_s, bool(accepted[:2].all()) and not inflated)
             self._integrity_check(st.t_s)
         if accepted[:2].all():  # GNSS-aided only when the fix was taken whole in the horizontal
             self._t_last_gnss = st.t_s
@@ -202,7 +226,6 @@ class GnssAiding:
                 self._search_step()
         if accepted.all():
             self._gnss_reject_since = None
-            self._gnss_step_in_run = False
         elif self._gnss_reject_since is None:
             self._gnss_reject_since = fix.t_s
         elif fix.t_s - self._gnss_reject_since >= self._gnss_reset_after():
@@ -369,6 +392,8 @@ class GnssAiding:
         self._streaks.pop("gnss", None)
         self._gnss_prev = None
         self._gnss_glitch = False
+        self._gnss_step_rate = None
+        self._gnss_drift_run = 0
 
     def _reset_to_gnss(self, fix: GnssFix, sd: Array, v_est: Array | None) -> None:
         """Long rejection streak: the filter, not the receiver, is off. Position and velocity from
