@@ -35,6 +35,7 @@ from odonetlab.evaluation.runner import (
 )  # fmt: skip
 from odonetlab.evaluation.schedule import Outage, drive_first_fix_s, drive_outages, gnss_keep_mask, sequence_outages
 from odonetlab.speed import metrics as speed_metrics
+from odonetlab.speed.dataset import clean_reference
 
 Array = np.ndarray
 ProgressFn = Callable[[str], None]
@@ -83,6 +84,8 @@ class SpeedSeries:
     truth_bus: Array
     bus_gnss_aided: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
     t_start_s: float = 0.0  # the drive's first IMU sample
+    # the reference at the frame times, nan where it is a GNSS jump (see :func:`checked_truth`)
+    truth_bus_checked: Array = field(default_factory=lambda: np.zeros(0))
 
     def scored_within(self, t0_s: float, t1_s: float) -> SpeedSeries:
         """The same run scored only within [t0_s, t1_s) (a split's part of a drive): the
@@ -94,7 +97,21 @@ class SpeedSeries:
             truth_raw=np.where(net, self.truth_raw, np.nan),
             truth_filtered=np.where(net, self.truth_filtered, np.nan),
             truth_bus=np.where(bus, self.truth_bus, np.nan),
+            truth_bus_checked=np.where(bus, self.truth_bus_checked, np.nan) if len(self.truth_bus_checked) else self.truth_bus_checked,
         )
+
+
+def checked_truth(t_ref_s: Array, speed_ref_mps: Array, t_s: Array) -> Array:
+    """The reference speed at ``t_s``, ``nan`` wherever it is not a car's speed.
+
+    A reference made from GNSS positions (WID) jumps with them: spikes of several m/s, also while
+    parked (``../shared/data/README.md``). The samples that the training label's spike test
+    (:func:`odonetlab.speed.dataset.clean_reference`: Hampel test and physically impossible
+    acceleration) rejects are left out, not replaced: an instant next to a rejected sample is
+    not scored, so no interpolated value is taken for the truth.
+    """
+    _, rejected = clean_reference(t_ref_s, speed_ref_mps)
+    return np.interp(t_s, t_ref_s, np.where(rejected, np.nan, speed_ref_mps), left=np.nan, right=np.nan)
 
 
 def speed_series(drive: Drive, trace: RunTrace) -> SpeedSeries:
@@ -113,6 +130,7 @@ def speed_series(drive: Drive, trace: RunTrace) -> SpeedSeries:
         truth_bus=ref.at(trace.t_bus_s),
         bus_gnss_aided=trace.bus_gnss_aided,
         t_start_s=float(drive.imu.t_s[0]),
+        truth_bus_checked=checked_truth(ref.t_s, ref.speed_mps, trace.t_bus_s),
     )
 
 
@@ -126,7 +144,8 @@ def speed_block(s: SpeedSeries | Sequence[SpeedSeries], zero_threshold_mps: floa
     ``lo, hi, n, rmse, mae`` and the signed mean error ``bias`` (``bins_raw``: of the raw);
     ``bus``: the CAN speed against the reference at the frame times; ``bus_after_first_min`` the same
     from ``SETTLE_S`` after each drive's start, and ``gnss_aided_share`` the share of its valid frames
-    flagged GNSS-aided.
+    flagged GNSS-aided; ``bus_after_first_min_checked`` the same against the reference with its GNSS
+    jumps left out (:func:`checked_truth`) and ``bus_checked_share`` the share of the frames it keeps.
     """
     parts = [s] if isinstance(s, SpeedSeries) else list(s)
     cat = lambda name: np.concatenate([np.asarray(getattr(p, name), dtype=float) for p in parts]) if parts else np.zeros(0)  # noqa: E731
@@ -137,7 +156,10 @@ def speed_block(s: SpeedSeries | Sequence[SpeedSeries], zero_threshold_mps: floa
     late = np.concatenate([np.asarray(p.t_bus_s) >= p.t_start_s + SETTLE_S for p in parts]) if parts else np.zeros(0, bool)
     aided = np.concatenate([np.asarray(p.bus_gnss_aided, dtype=bool) if len(p.bus_gnss_aided) == len(p.bus)
                             else np.zeros(len(p.bus), dtype=bool) for p in parts]) if parts else np.zeros(0, bool)  # fmt: skip
+    checked = np.concatenate([np.asarray(p.truth_bus_checked, dtype=float) if len(p.truth_bus_checked) == len(p.bus)
+                              else np.asarray(p.truth_bus, dtype=float) for p in parts]) if parts else np.zeros(0)  # fmt: skip
     valid_late = late & np.isfinite(bus)
+    scored_late = valid_late & np.isfinite(truth_bus)
     return {
         "samples": int(np.sum(np.isfinite(raw) & np.isfinite(truth_raw))),
         "raw": speed_metrics.error_stats(raw, truth_raw),
@@ -145,6 +167,8 @@ def speed_block(s: SpeedSeries | Sequence[SpeedSeries], zero_threshold_mps: floa
         "bus": speed_metrics.error_stats(bus, truth_bus),
         "bus_samples": int(np.sum(np.isfinite(bus) & np.isfinite(truth_bus))),
         "bus_after_first_min": speed_metrics.error_stats(np.where(late, bus, np.nan), truth_bus),
+        "bus_after_first_min_checked": speed_metrics.error_stats(np.where(late, bus, np.nan), checked),
+        "bus_checked_share": float(np.isfinite(checked[scored_late]).mean()) if scored_late.any() else None,
         "gnss_aided_share": float(aided[valid_late].mean()) if valid_late.any() else None,
         "bins": speed_metrics.speed_bins(filt, truth_f),
         "bins_raw": speed_metrics.speed_bins(raw, truth_raw),

@@ -35,6 +35,11 @@ def _pct(x: Any) -> str:
     return _f(None if x is None else 100.0 * x, "{:.1f}")
 
 
+def _checked(block: Mapping[str, Any]) -> str:
+    """The bus RMSE against the checked reference (``-`` in documents written before it existed)."""
+    return _f((block.get("bus_after_first_min_checked") or {}).get("rmse"))
+
+
 def speed_table(doc: Mapping[str, Any]) -> str:
     lines = [
         "Speed against the reference (m/s); zero velocity = reference below 0.1 m/s",
@@ -68,20 +73,23 @@ def speed_table(doc: Mapping[str, Any]) -> str:
     lines.append("")
     lines.append(f"zero velocity, pooled: tp {z['tp']}  fp {z['fp']}  tn {z['tn']}  fn {z['fn']}")
     lines.append("")
-    lines.append(f"The box from its start (installation {doc.get('installation', '?')}): bus speed after the first minute, "
+    lines.append(f"The box from its start (installation {doc.get('installation', '?')}): bus speed after the first minute "
+                 "(also against the reference with its GNSS jumps left out, and the share of frames that keeps), "
                  "share of its valid frames GNSS-aided, fixes used; s from the drive's start to levelled, heading, "
                  "mounting coarse, fine")
-    lines.append(f"{'drive':<22}{'bus rmse':>9} {'aided%':>7} {'fixes%':>7}  {'level':>6} {'heading':>7} {'coarse':>6} {'fine':>6}")
+    lines.append(f"{'drive':<22}{'bus rmse':>9} {'checked':>8} {'kept%':>6} {'aided%':>7} {'fixes%':>7}  {'level':>6} {'heading':>7} {'coarse':>6} {'fine':>6}")
     for d in rows:
         ms = d.get("milestones_s", {})
         t = lambda k: "-" if ms.get(k) is None else f"{ms[k]:.0f}"  # noqa: E731
         lines.append(
-            f"{d['name']:<22}{_f(d['bus_after_first_min']['rmse']):>9} {_pct(d.get('gnss_aided_share')):>7} "
+            f"{d['name']:<22}{_f(d['bus_after_first_min']['rmse']):>9} {_checked(d):>8} {_pct(d.get('bus_checked_share')):>6} "
+            f"{_pct(d.get('gnss_aided_share')):>7} "
             f"{_pct(d.get('fixes_used')):>7}  {t('level'):>6} {t('heading'):>7} {t('mounting_coarse'):>6} {t('mounting_fine'):>6}"
         )
     pooled = doc.get("pooled")
     if pooled:
-        lines.append(f"{'pooled':<22}{_f(pooled['bus_after_first_min']['rmse']):>9} {_pct(pooled.get('gnss_aided_share')):>7}"
+        lines.append(f"{'pooled':<22}{_f(pooled['bus_after_first_min']['rmse']):>9} {_checked(pooled):>8} "
+                     f"{_pct(pooled.get('bus_checked_share')):>6} {_pct(pooled.get('gnss_aided_share')):>7}"
                      f"  ({len(pooled['drives'])} drives matching {' '.join(pooled['patterns'])})")  # fmt: skip
     return "\n".join(lines)
 

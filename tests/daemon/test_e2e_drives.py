@@ -7,7 +7,11 @@ speed_ref.csv.
 The box starts from nothing: the shipped configuration's navigation settings, no state saved, the
 mounting unknown (found while driving, odonetd.nav.mount_search), lever arms zero. What a user needs
 after the drive's first minute, with GNSS available the whole time:
-- the bus speed RMSE within 0.30 m/s of the reference;
+- the bus speed RMSE within 0.30 m/s of the reference, where the reference is a car's speed: the
+  samples that are GNSS jumps (WID's speed_ref is made from RTK positions that jump, also while
+  parked; ../shared/data/README.md) are left out by the training label's spike test
+  (odonetlab.evaluation.experiments.checked_truth), and at least 85 % of the frames must remain;
+  the RMSE against the reference as it is is reported beside it;
 - at least 90 % of the valid frames flagged GNSS-aided (the filter uses the good fixes);
 - the mounting status fine within 3 minutes of driving where the drive lasts that long.
 """
@@ -30,6 +34,7 @@ from odonetd.io.can_output import CanOutput, OutFrame, PythonCanBackend
 from odonetd.io.drive_stream import drive_stream
 from odonetd.io.replay import replay_records
 from odonetd.recorder import Record
+from odonetlab.evaluation.experiments import checked_truth
 
 from daemon_helpers import with_model
 
@@ -39,8 +44,6 @@ SETTLE_S = 60.0
 # expected failures, listed by name so that a fix shows as XPASS.
 KNOWN_MISSES = {
     "kitti_0926_0087": "KITTI, started in motion on a straight road: heading found only at 67 s, frames invalid till then",
-    "wid_trial06": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.33 m/s; mounting stays coarse",
-    "wid_trial07": "RTK position jumps (also in its speed_ref): bus speed RMSE 0.31 m/s",
 }  # fmt: skip
 RESULTS: dict[str, dict] = {}
 
@@ -105,13 +108,17 @@ def test_drive_through_the_daemon_matches_speed_ref(name, drives_dir, shipped_mo
     assert valid, f"{name}: no valid speed frame after the first {SETTLE_S:.0f} s"
     t, v, aided = np.array(valid).T
     ref = drive.speed_ref.at(t)
-    err = (v - ref)[np.isfinite(ref)]
+    err_as_is = (v - ref)[np.isfinite(ref)]
+    checked = checked_truth(drive.speed_ref.t_s, drive.speed_ref.speed_mps, t)
+    err = (v - checked)[np.isfinite(checked)]
     ms = {k: round(x - gps0 - t0, 1) for k, x in core.nav.milestones.items()}  # s from the drive's start
     RESULTS[drive.name] = r = {
         "frames_after_first_min": len(late), "valid": len(valid),
         "valid_share": round(len(valid) / max(len(late), 1), 3),
         "gnss_aided_share": round(float(np.mean(aided)), 3),
         "rmse_mps": round(float(np.sqrt(np.mean(err**2))), 3),
+        "checked_share": round(err.size / max(err_as_is.size, 1), 3),
+        "rmse_reference_as_is_mps": round(float(np.sqrt(np.mean(err_as_is**2))), 3),
         "median_abs_mps": round(float(np.median(np.abs(err))), 3),
         "input_errors": core.input_errors(), "nav_restarts": core.nav_restarts,
         "mounting_status": core.nav.solution.mounting_status if core.nav.solution else "none",
@@ -121,6 +128,7 @@ def test_drive_through_the_daemon_matches_speed_ref(name, drives_dir, shipped_mo
     assert core.input_errors() == 0 and core.nav_restarts == 0
     assert r["valid_share"] > 0.95, r
     assert r["gnss_aided_share"] >= 0.90, r
+    assert r["checked_share"] >= 0.85, r
     assert r["rmse_mps"] <= 0.30, r
     if "heading" in ms and drive.t_span_s[1] - (drive.t_span_s[0] + ms["heading"]) > 180.0:
         assert "mounting_fine" in ms and ms["mounting_fine"] - ms["heading"] <= 180.0, r

@@ -117,3 +117,24 @@ def test_distance_bus_speed_and_share_of_distance():
 def test_reduction_percent():
     assert reduction_pct(12.31, 3.95) == pytest.approx(67.9, abs=0.1)
     assert reduction_pct(None, 1.0) is None and reduction_pct(0.0, 1.0) is None and reduction_pct(2.0, None) is None
+
+
+def test_checked_truth_leaves_out_gnss_jumps_and_keeps_a_hard_braking():
+    """The bus is scored against the reference only where it is a car's speed: a position jump of
+    a reference made from RTK positions (a 0.4 s plateau of +4 m/s while parked) is left out with
+    the instants beside it, never replaced by an interpolated value; a real braking at 3 m/s^2
+    is kept, sample for sample."""
+    from odonetlab.evaluation.experiments import checked_truth
+
+    t_ref = np.arange(0.0, 30.0, 0.2)
+    # parked, 2 m/s^2 to 12 m/s from 8 s, cruising, braking at 3 m/s^2 from 16 s to a stop at 20 s
+    v_ref = np.clip(2.0 * (t_ref - 8.0), 0.0, 12.0) - np.clip(3.0 * (t_ref - 16.0), 0.0, 12.0)
+    v_ref[(t_ref >= 4.0) & (t_ref < 4.4)] = 4.0  # one jump while parked
+    t_bus = np.arange(0.0, 30.0, 0.02)
+    truth = checked_truth(t_ref, v_ref, t_bus)
+    as_is = np.interp(t_bus, t_ref, v_ref)
+    jump = (t_bus > 3.8) & (t_bus < 4.6)
+    assert np.isnan(truth[(t_bus >= 4.0) & (t_bus < 4.4)]).all()
+    assert np.isnan(truth[jump]).mean() > 0.7
+    kept = ~jump & (t_bus < 29.8)
+    assert np.isfinite(truth[kept]).all() and np.array_equal(truth[kept], as_is[kept])

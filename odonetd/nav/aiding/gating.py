@@ -99,6 +99,13 @@ class Gating:
             self._feedback(dx)
         return acc
 
+    def _raise_integrity_alarm(self, t: float) -> None:
+        """Flag the consistency alarm from outside the monitor's own test (a reset to GNSS, a fix
+        taken only through the lock-out escape): the frames are degraded until fixes pass the gate
+        by themselves; an alarm that was not standing counts as a new episode."""
+        if self._integrity is not None and self._integrity.flag(t):
+            self._health.count("integrity_alarms")
+
     def _integrity_check(self, t: float) -> None:
         """Evaluate the consistency monitor; count its episodes and apply its recovery step."""
         ev = self._integrity.evaluate(t)

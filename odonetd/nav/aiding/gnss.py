@@ -187,8 +187,7 @@ class GnssAiding:
             # biases too: the consistency alarm stands (frames degraded) until GNSS confirms the
             # filter, and the reset inflates those states (integrity.recover)
             self._health.count("gnss_drift_resets")
-            if self._integrity is not None and self._integrity.flag(st.t_s):
-                self._health.count("integrity_alarms")
+            self._raise_integrity_alarm(st.t_s)
             self._reset_to_gnss(fix, sd, v_est)
             return
         if stepped:
@@ -214,8 +213,8 @@ class GnssAiding:
             # a fix taken only after the lock-out escape grew the position's variance says the filter
             # was off: the consistency alarm stands (frames degraded) until fixes pass the gate again
             inflated = self._last_inflated is not None and bool(self._last_inflated[:2].any())
-            if inflated and self._integrity.flag(st.t_s):
-                self._health.count("integrity_alarms")
+            if inflated:
+                self._raise_integrity_alarm(st.t_s)
             self._integrity.add_gnss(st.t_s, bool(accepted[:2].all()) and not inflated)
             self._integrity_check(st.t_s)
         if accepted[:2].all():  # GNSS-aided only when the fix was taken whole in the horizontal
