@@ -340,6 +340,13 @@ class MountingConfig:
     search_max_spread_deg: float = param(
         5.0, lo=0.1, hi=45.0, unit="deg", doc="largest rms spread of the velocity directions for the search to conclude"
     )
+    search_min_time_at_loss_s: float = param(
+        2.5, lo=0.0, hi=600.0, unit="s",
+        doc="when the fixes stop (dead reckoning) before the search has its search_time_s, it concludes with the "
+        "epochs it has if they span this and their directions' std (spread over root n) is below coarse_below_deg (counted "
+        "nav.mounting_found_at_gnss_loss): an outage is then driven with NHC and the odometers; half of "
+        "search_time_s (0: the search waits for the fixes)",
+    )
     prior_tolerance_deg: float = param(
         30.0, lo=1.0, hi=180.0, unit="deg", doc="the rotation found and the axes given may differ by this much before "
         "it is counted (nav.mounting_prior_disagrees) and logged; the rotation found is used",

@@ -39,6 +39,7 @@ INPUT_COUNTERS = (
     "zupt_refused_gnss_moving",  # a standstill flagged by the network not used: GNSS measures the car moving
     "pseudo_odo_outage_sd_raised",  # an outage's network error std raised to its measured RMS (odometer.outage_error_from_recent)
     "mounting_found",  # the search concluded (the rotation set, status coarse)
+    "mounting_found_at_gnss_loss",  # ... of those, concluded early because the fixes stopped (mounting.search_min_time_at_loss_s)
     "mounting_prior_disagrees",  # ... more than nav.mounting.prior_tolerance_deg from the installer's axes
 )
 

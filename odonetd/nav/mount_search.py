@@ -89,6 +89,17 @@ class ForwardAxisSearch:
         self._t.append(t_s)
         if self._t[-1] - self._t[0] < self.min_time_s:
             return None
+        return self._estimate()
+
+    def conclude(self, min_time_s: float) -> FoundMounting | None:
+        """The mounting from the epochs so far, if they span ``min_time_s`` (less than the search's
+        own) and pass its checks: for when no more epochs will come for a while (GNSS lost)."""
+        if not self._t or self._t[-1] - self._t[0] < min_time_s:
+            return None
+        return self._estimate()
+
+    def _estimate(self) -> FoundMounting | None:
+        """The rotation from the epochs taken, or None (directions too spread: the older half dropped)."""
         U = np.array(self._u)
         m = U.sum(axis=0)
         if np.linalg.norm(m) < 0.5 * len(U):  # forwards and backwards in like measure: keep collecting

@@ -480,6 +480,8 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             self._nhc_update(t)
         if self._mode is FusionMode.GNSS_AIDED and t - self._t_last_gnss > cfg.gnss.timeout_s:
             self._mode = FusionMode.DEAD_RECKONING
+            if self._search is not None:
+                self._search_at_gnss_loss()
         if self._steps % 50 == 0 and "mounting_fine" not in self._milestones and self._search is None:
             if self._mounting_status(np.sqrt(np.maximum(np.diag(self._ekf.P), 0.0))) == "fine":
                 self._milestone("mounting_fine")

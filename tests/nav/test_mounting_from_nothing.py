@@ -97,3 +97,43 @@ def test_axes_in_the_config_are_checked_by_the_loader():
     assert cfg.nav.mounting.axes == "x backward, z up"
     with pytest.raises(ConfigError, match="box.yaml.*axes"):
         config_from_mapping({"nav": {"mounting": {"axes": "x up, z up"}}}, source="box.yaml")
+
+
+def test_an_outage_that_begins_during_the_search_is_driven_with_the_mounting():
+    """The fixes stop 1.5 s before the search would have concluded (5 s of straight driving), for
+    60 s. Without NHC and odometers (they wait for the mounting) the consumer MEMS drifts hundreds
+    of metres; with the search concluded on what it had when the fixes stopped
+    (mounting.search_min_time_at_loss_s), the outage is driven with NHC and a pseudo-odometer.
+    Measured: 4.1 m with the rule, 260 m without (the mounting found only 74 s after the loss)."""
+    import dataclasses
+
+    from odonetd.nav.config import MountingConfig
+    from nav_simrun import horizontal
+
+    res = simulate("urban_loop", ImuErrors.consumer_mems(), GnssConfig(), mounting=ORIENTATIONS["gnssimu-like, upside down"],
+                   rate_hz=50.0, seed=21, convention="instant")  # fmt: skip
+    la = res.lever_arms
+
+    def cfg(at_loss_s: float) -> NavConfig:
+        return NavConfig(lever_arms=LeverArmConfig(gnss_antenna_v_m=la.antenna_from_imu_v,
+                                                   wheel_point_v_m=tuple(-np.asarray(la.imu_from_axle_v))),
+                         mounting=MountingConfig(search_min_time_at_loss_s=at_loss_s))  # fmt: skip
+
+    t_coarse = run(res, cfg(2.5)).nav.milestones["mounting_coarse"]  # all fixes: the search concludes by itself
+    a, b = t_coarse - 1.5, t_coarse + 58.5
+    cut = dataclasses.replace(res, gnss=[f for f in res.gnss if not a <= f.t_s < b])
+    out = {}
+    for at_loss_s in (2.5, 0.0):
+        r = run(cut, cfg(at_loss_s), speed="pseudo", speed_sigma=0.3, speed_noise=0.3)
+        inside = (r.t_s >= a) & (r.t_s < b)
+        out[at_loss_s] = (r.nav, float(horizontal(r.err_ned[inside]).max()))
+    nav, err_m = out[2.5]
+    nav0, err0_m = out[0.0]
+    print(f"\nmax horizontal error in the outage: {err_m:.2f} m with the rule, {err0_m:.2f} m without")
+    assert nav.health.counters["mounting_found_at_gnss_loss"] == 1
+    assert nav.milestones["mounting_coarse"] - a < 2.5  # at the GNSS timeout (2 s), not after the outage
+    err = np.degrees(rotation_error(nav.C_bv, res.C_bv))
+    assert abs(err[1]) < 1.0 and abs(err[2]) < 1.0, err
+    assert err_m < 10.0
+    assert nav0.health.counters["mounting_found_at_gnss_loss"] == 0 and nav0.milestones["mounting_coarse"] > b
+    assert err0_m > 5.0 * err_m

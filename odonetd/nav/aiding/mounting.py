@@ -5,7 +5,8 @@
   :meth:`Navigator.set_mounting`;
 - from nothing (status none, nothing saved): the forward axis is the direction of the GNSS-aided
   velocity in the body while driving straight (:class:`odonetd.nav.mount_search.ForwardAxisSearch`),
-  the down axis from the level; status coarse once found. NHC and the odometers wait for it;
+  the down axis from the level; status coarse once found. NHC and the odometers wait for it (when
+  the fixes stop, the search concludes with what it has where that is good enough for coarse);
 - online: pitch and yaw of the mounting are filter states (``ekf.MOUNT``) observed through NHC and
   the odometers; the status is fine once their stds are below ``mounting.fine_below_deg``.
 """
@@ -18,7 +19,7 @@ import numpy as np
 
 from odonetd.nav import alignment, ekf
 from odonetd.nav.config import NavConfig
-from odonetd.nav.mount_search import ForwardAxisSearch, axes_to_dcm
+from odonetd.nav.mount_search import ForwardAxisSearch, FoundMounting, axes_to_dcm
 from odonetd.nav.persisted import PersistedNavState
 from odonetd.nav.rotation import euler_to_dcm
 from odonetd.nav.solution import MountingStatus
@@ -80,12 +81,32 @@ class MountingEstimation:
         st = self._state
         turn = float(self._C_bn[2] @ self._omega_corr)  # rate about the local vertical
         found = self._search.add(st.t_s, st.v_n, self._C_bn, turn)
-        if found is None:
+        if found is not None:
+            self._search_found(found)
+
+    def _search_at_gnss_loss(self) -> None:
+        """The fixes have stopped (dead reckoning) with the mounting still searched: the search
+        concludes with the epochs it has if they span ``mounting.search_min_time_at_loss_s`` and pass
+        the search's checks, with their own std (the directions' spread over root n) within
+        ``mounting.coarse_below_deg`` (the heading's std adds to it, as when the search concludes by
+        itself), so that NHC and the odometers can work in the outage instead of waiting for the fixes."""
+        m = self.cfg.mounting
+        if m.search_min_time_at_loss_s <= 0.0:
             return
+        found = self._search.conclude(m.search_min_time_at_loss_s)
+        if found is not None and max(found.sd_rad) < m.coarse_below_deg * DEG:
+            self._health.count("mounting_found_at_gnss_loss")
+            self._search_found(found)
+
+    def _found_sd(self, found: FoundMounting) -> tuple[float, float]:
+        """Pitch and yaw std of a rotation found: the velocity direction is taken in the body through
+        ``C_bn``, so its pitch and heading errors are the mounting's too."""
         P = self._ekf.P
-        # the velocity direction is taken in the body through C_bn: its pitch and heading errors are the mounting's
-        sd = (math.hypot(found.sd_rad[0], math.sqrt(max(P[ekf.PHI_E, ekf.PHI_E], 0.0))),
-              math.hypot(found.sd_rad[1], math.sqrt(max(P[ekf.HEADING, ekf.HEADING], 0.0))))  # fmt: skip
+        return (math.hypot(found.sd_rad[0], math.sqrt(max(P[ekf.PHI_E, ekf.PHI_E], 0.0))),
+                math.hypot(found.sd_rad[1], math.sqrt(max(P[ekf.HEADING, ekf.HEADING], 0.0))))  # fmt: skip
+
+    def _search_found(self, found: FoundMounting) -> None:
+        sd = self._found_sd(found)
         prior = self._C_bv_prior
         if prior is not None:
             ang = math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(found.C_bv @ prior.T)) - 1.0) / 2.0))))
