@@ -170,8 +170,9 @@ class CoreConfig:
     )
     output_before_nav: bool = param(
         True,
-        doc="before the filter is up, send the network speed flagged degraded when a mounting is known "
-        "(saved or configured), else 'not available'",
+        doc="before the filter is up, send the network speed flagged degraded when a mounting is known (saved or "
+        "configured), else the receiver's ground speed (a usable fix's, flagged GNSS-aided, degraded and direction "
+        "unknown), else 'not available'",
     )
     degraded_sd_mps: float = param(0.5, lo=0.01, hi=100.0, unit="m/s", doc="speed std above this sets the degraded flag")
     invalid_sd_mps: float = param(3.0, lo=0.01, hi=100.0, unit="m/s", doc="speed std above this clears the valid flag")

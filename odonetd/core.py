@@ -41,7 +41,10 @@ Flags of the speed frame:
 - ``valid``: the filter is aligned, its speed std is under ``core.invalid_sd_mps``, its
   consistency monitor has not failed (``nav.integrity``) and the IMU is fresh; before the filter
   is up (``core.output_before_nav``), the network speed is sent valid and degraded when a mounting
-  is known, since it is then the best speed there is.
+  is known, else the receiver's ground speed of a usable fix (a fix type of ``nav.gnss.fix_types``,
+  its speed accuracy, or ``nav.gnss.velocity_fallback_sd_mps`` where it reports none, under
+  ``core.invalid_sd_mps``, within ``core.gnss_aided_within_s``) valid, GNSS-aided, degraded and
+  direction unknown: each is then the best speed there is.
 - ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
 - ``zero_velocity``: the standstill switch the navigator is using for ZUPT/ZARU (the network's
   zero-velocity test, or the IMU detector's before the forward axis is known) AND the filter's
@@ -610,7 +613,8 @@ class ProcessingCore:
         if esf_due:
             if speed_frame is None:
                 speed_frame = self._speed_frame(t, tstate, sol)
-            if speed_frame.valid and speed_frame.speed_mps is not None:
+            # the receiver's own ground speed is not sent back to it as a wheel speed (it would count it twice)
+            if speed_frame.valid and speed_frame.speed_mps is not None and not _is_receiver_speed(speed_frame):
                 tag = int(round(t * 1000)) % (1 << 32)
                 out.append(SerialOut(t, encode_esf_meas_speed(tag, speed_frame.speed_mps)))
         if self.on_sample is not None:
@@ -646,6 +650,24 @@ class ProcessingCore:
                 valid=True,
                 zero_velocity=bool(po.zero_velocity),
                 gnss_aided=False,
+                degraded=True,
+                direction_unknown=True,
+                latency_ms=latency,
+                counter=counter,
+            )
+        fix = c.last_fix
+        g = self.cfg.nav.gnss
+        sd_v = (fix.sd_v_mps if math.isfinite(fix.sd_v_mps) else g.velocity_fallback_sd_mps) if fix is not None else math.inf
+        sd_v = max(sd_v, g.velocity_min_sd_mps)
+        if (cfg.output_before_nav and fix is not None and fix.has_velocity and sd_v <= cfg.invalid_sd_mps
+                and 0.0 <= t - fix.t_s <= cfg.gnss_aided_within_s and fix.fix_type.name.lower() in g.fix_types):
+            # no mounting known: the receiver's ground speed is what the box knows best until the filter is up
+            return cf.SpeedFrame(
+                speed_mps=_clamp(math.hypot(float(fix.v_n[0]), float(fix.v_n[1])), 327.0),
+                speed_sd_mps=sd_v,
+                valid=True,
+                zero_velocity=False,
+                gnss_aided=True,
                 degraded=True,
                 direction_unknown=True,
                 latency_ms=latency,
@@ -803,6 +825,12 @@ class ProcessingCore:
             fusion_mode=self._fusion_can.name.lower(),
             input_errors=self.input_errors(),
         )
+
+
+def _is_receiver_speed(frame: cf.SpeedFrame) -> bool:
+    """The frame carries the receiver's ground speed sent before the filter is up: the only frame
+    both GNSS-aided and of unknown direction (the filter knows the direction, the network is not GNSS)."""
+    return bool(frame.gnss_aided and frame.direction_unknown)
 
 
 def _clamp(x: float, lim: float, center: float = 0.0) -> float:

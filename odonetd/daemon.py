@@ -145,6 +145,8 @@ class Daemon:
         self._timing_us: list[float] = []
         self.watchdog_pings = 0
         self.started_mono = time.monotonic()
+        self.started_unix = time.time()
+        self.first_valid_frame_unix: float | None = None  # when the first valid speed frame went out
         # the watchdog's window (see _pipeline_verdict): per source [messages, work done], per
         # source the messages that raised, ticks that worked
         self._window_feeds: dict[str, list[int]] = {}
@@ -235,6 +237,8 @@ class Daemon:
         w[0] += n
         w[1] += len(outs) if source == "imu" else max(0, n - (self._window_errors.get(source, 0) - errors0))
         self._send(outs)
+        if self.first_valid_frame_unix is None and self.health.get("out.speed_valid"):
+            self.first_valid_frame_unix = time.time()  # the box's time to first valid frame, as a receiver's TTFF
         dt_us = (time.perf_counter() - t0) * 1e6
         if dt_us > self.timing_max_us:
             self.timing_max_us = dt_us
@@ -383,6 +387,9 @@ class Daemon:
         snap.update(
             pid=os.getpid(),
             uptime_s=round(time.monotonic() - self.started_mono, 1),
+            first_valid_frame_unix=self.first_valid_frame_unix,
+            first_valid_frame_s=None if self.first_valid_frame_unix is None
+            else round(self.first_valid_frame_unix - self.started_unix, 3),
             inputs={k: v.state for k, v in self.inputs.items()},
             can_state=self.output.state,
             can_sent=self.output.sent,
@@ -528,7 +535,8 @@ def format_status(doc: dict) -> str:
         f"odonetd pid {doc.get('pid')} up {doc.get('uptime_s')} s: time {doc.get('time_state')}, "
         f"fusion {doc.get('fusion_mode')}, nav {'running' if doc.get('nav_running') else 'waiting'} "
         f"(restarts {doc.get('nav_restarts')}), CAN {doc.get('can_state')} ({doc.get('can_sent')} sent, "
-        f"queue {doc.get('can_queue')})",
+        f"queue {doc.get('can_queue')}); first valid speed frame "
+        + (f"{doc['first_valid_frame_s']} s after start" if doc.get("first_valid_frame_s") is not None else "not yet"),
         f"inputs: {', '.join(f'{k} {v}' for k, v in (doc.get('inputs') or {}).items())}; "
         f"input errors {doc.get('input_errors')}; timing {doc.get('timing_us')}",
         "states: " + ", ".join(f"{k}={v}" for k, v in (doc.get("states") or {}).items()),

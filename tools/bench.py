@@ -14,10 +14,13 @@ Figures:
   recording through the core as fast as possible (GNSS included);
 - ``realtime_cpu_pct`` / ``rss_mb``: CPU (user + system, % of one core) and peak resident memory
   of an ``odonetd run`` process fed in real time on two ptys (IMU 50 Hz + UBX) for
-  ``--realtime-s`` seconds, frames to a candump log; read from /proc;
+  ``--realtime-s`` seconds, frames to a candump log, the metrics file at the shipped period; read
+  from /proc;
 - ``first_frame_s``: from starting that process to its first valid speed frame (Python start-up,
   model load, opening the inputs, the window's one second of samples; the inputs start
-  streaming when the process opens them); ``first_frame_after_data_s`` from the first input byte.
+  streaming when the process says READY=1 on its sd_notify socket, as it does to systemd, once
+  it holds both ports open); ``first_frame_after_data_s`` from the first input byte. The instant
+  of the first valid frame is the daemon's own (``first_valid_frame_unix`` of its metrics file).
 
 - ``worst_over`` (with ``--worst-over``): recordings (``tools/drive_to_recording.py``, e.g. of the
   development drives with GNSS outages) replayed through the core as fast as possible, the default
@@ -35,6 +38,7 @@ import argparse
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -143,7 +147,7 @@ def bench_realtime(records, onnx: Path, card: Path, seconds: float) -> dict:
         "output": {"interface": "candump-log", "log_path": str(tmp / "can.log")},
         "recorder": {"enabled": True, "directory": str(tmp / "rec")},
         "persistence": {"state_file": str(tmp / "state.json")},
-        "health": {"metrics_file": str(tmp / "metrics.json"), "metrics_period_s": 0.1},
+        "health": {"metrics_file": str(tmp / "metrics.json")},  # rewritten at the shipped period
     })
     cfg_path = tmp / "odonetd.yaml"
     cfg_path.write_text(yaml.safe_dump(m))
@@ -152,45 +156,45 @@ def bench_realtime(records, onnx: Path, card: Path, seconds: float) -> dict:
     sched = [(r.t_rx - t_first, r.source, r.payload) for r in recs if r.t_rx - t_first <= seconds]
     sched_file = tmp / "sched.pkl"
     write_schedule(sched_file, sched)
-    t_start = time.monotonic()
+    # the daemon says READY=1 (sd_notify, as to systemd) once it holds both ports open
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp / "notify.sock"))
+    notify.settimeout(0.02)
+    t_start, t_start_unix = time.monotonic(), time.time()
     d = subprocess.Popen([sys.executable, "-m", "odonetd", "run", "--config", str(cfg_path)], cwd=tmp,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         env={**os.environ, "NOTIFY_SOCKET": str(tmp / "notify.sock")})
     feeder = None
-    first_frame = first_data = None
+    first_data_unix = None
     cpu0 = None
     rss = 0.0
     try:
-        # stream as soon as the daemon holds both ports open (its READY condition)
         while time.monotonic() - t_start < 60:
             if d.poll() is not None:
                 raise RuntimeError(f"odonetd run exited: {d.stderr.read().decode()[-500:]}")
             try:
-                doc = json.loads((tmp / "metrics.json").read_text())
-                if all(v == "open" for v in doc.get("inputs", {}).values()) and len(doc.get("inputs", {})) == 2:
+                if b"READY=1" in notify.recv(4096).split(b"\n"):
                     break
-            except (FileNotFoundError, json.JSONDecodeError):
+            except socket.timeout:
                 pass
-            time.sleep(0.02)
-        first_data = time.monotonic()
+        else:
+            raise RuntimeError("odonetd run sent no READY=1 within 60 s")
+        first_data_unix = time.time()
         feeder = subprocess.Popen([sys.executable, "-c", FEEDER, str(sched_file), str(ptys["imu"][0]), str(ptys["gnss"][0])],
                                   pass_fds=(ptys["imu"][0], ptys["gnss"][0]))
-        warm_at = first_data + 5.0  # CPU measured after the start-up transient
+        warm_at = time.monotonic() + 5.0  # CPU measured after the start-up transient
         while feeder.poll() is None:
             now = time.monotonic()
-            if first_frame is None:
-                try:
-                    doc = json.loads((tmp / "metrics.json").read_text())
-                    if doc["counters"].get("out.speed_valid", 0) > 0:
-                        first_frame = now
-                except (FileNotFoundError, json.JSONDecodeError, KeyError):
-                    pass
             if cpu0 is None and now >= warm_at:
                 cpu0 = (now, _proc_cpu_s(d.pid))
             rss = max(rss, _proc_rss_mb(d.pid))
             time.sleep(0.02)
         cpu1 = (time.monotonic(), _proc_cpu_s(d.pid))
         rss = max(rss, _proc_rss_mb(d.pid))
+        time.sleep(1.5)  # one more metrics file (its period is the shipped 1 s)
+        first_frame_unix = json.loads((tmp / "metrics.json").read_text()).get("first_valid_frame_unix")
     finally:
+        notify.close()
         if feeder is not None and feeder.poll() is None:
             feeder.kill()
         d.send_signal(signal.SIGTERM)
@@ -204,8 +208,8 @@ def bench_realtime(records, onnx: Path, card: Path, seconds: float) -> dict:
     return {
         "realtime_cpu_pct": round(cpu_pct, 1),
         "rss_mb": round(rss, 1),
-        "first_frame_s": round(first_frame - t_start, 2) if first_frame else None,
-        "first_frame_after_data_s": round(first_frame - first_data, 2) if first_frame else None,
+        "first_frame_s": round(first_frame_unix - t_start_unix, 2) if first_frame_unix else None,
+        "first_frame_after_data_s": round(first_frame_unix - first_data_unix, 2) if first_frame_unix else None,
         "realtime_s": seconds,
         "daemon_exit": d.returncode,
     }

@@ -182,6 +182,12 @@ class SpeedResult:
     series: list[SpeedSeries] = field(default_factory=list)
 
 
+def _first_valid_s(trace: RunTrace, t_start_s: float) -> float | None:
+    """Seconds from the drive's first IMU sample to the first valid speed frame on the bus."""
+    ok = np.flatnonzero(np.isfinite(np.asarray(trace.bus_speed_mps, dtype=float)))
+    return float(trace.t_bus_s[ok[0]] - t_start_s) if ok.size else None
+
+
 def speed_experiment(
     drives: Sequence[Drive],
     model_path: Path | None = None,
@@ -215,6 +221,7 @@ def speed_experiment(
         series.append(s)
         out.append({"name": drive.name, **speed_block(s), "filter_delay_s": trace.filter_delay_s,
                     "milestones_s": {k: v - float(drive.imu.t_s[0]) for k, v in trace.milestones.items() if k != "imu_noise"},
+                    "first_valid_frame_s": _first_valid_s(trace, float(drive.imu.t_s[0])),
                     "fixes_used": _fixes_used(trace.counters),
                     "core_s": trace.wall_s, "installation": trace.installation,
                     "model": None if mp is None else str(mp),

@@ -75,16 +75,16 @@ def speed_table(doc: Mapping[str, Any]) -> str:
     lines.append("")
     lines.append(f"The box from its start (installation {doc.get('installation', '?')}): bus speed after the first minute "
                  "(also against the reference with its GNSS jumps left out, and the share of frames that keeps), "
-                 "share of its valid frames GNSS-aided, fixes used; s from the drive's start to levelled, heading, "
-                 "mounting coarse, fine")
-    lines.append(f"{'drive':<22}{'bus rmse':>9} {'checked':>8} {'kept%':>6} {'aided%':>7} {'fixes%':>7}  {'level':>6} {'heading':>7} {'coarse':>6} {'fine':>6}")
+                 "share of its valid frames GNSS-aided, fixes used; s from the drive's start to the first valid "
+                 "speed frame, levelled, heading, mounting coarse, fine")
+    lines.append(f"{'drive':<22}{'bus rmse':>9} {'checked':>8} {'kept%':>6} {'aided%':>7} {'fixes%':>7}  {'valid':>5} {'level':>6} {'heading':>7} {'coarse':>6} {'fine':>6}")
     for d in rows:
         ms = d.get("milestones_s", {})
         t = lambda k: "-" if ms.get(k) is None else f"{ms[k]:.0f}"  # noqa: E731
         lines.append(
             f"{d['name']:<22}{_f(d['bus_after_first_min']['rmse']):>9} {_checked(d):>8} {_pct(d.get('bus_checked_share')):>6} "
             f"{_pct(d.get('gnss_aided_share')):>7} "
-            f"{_pct(d.get('fixes_used')):>7}  {t('level'):>6} {t('heading'):>7} {t('mounting_coarse'):>6} {t('mounting_fine'):>6}"
+            f"{_pct(d.get('fixes_used')):>7}  {_f(d.get('first_valid_frame_s'), '{:.0f}'):>5} {t('level'):>6} {t('heading'):>7} {t('mounting_coarse'):>6} {t('mounting_fine'):>6}"
         )
     pooled = doc.get("pooled")
     if pooled:

@@ -357,3 +357,29 @@ def test_speed_solution_is_the_speed_part_of_the_solution(tiny_model, records):
     assert sol is not None and ss is not None
     for name in ("t_s", "initialised", "speed_mps", "speed_sd_mps", "time_since_gnss_s", "stationary", "integrity"):
         assert getattr(ss, name) == getattr(sol, name), name
+
+
+def test_a_new_box_sends_the_receivers_speed_until_its_filter_has_a_heading(tiny_model, records, drive):
+    """Mounting unknown, nothing saved: the filter has no solution until it has levelled, found its
+    heading and the forward axis; until then the best speed the box knows is the receiver's ground
+    speed. It is sent valid, GNSS-aided, degraded and direction unknown, never as the filter's; with
+    core.output_before_nav off those frames are 'not available'."""
+
+    def first_frames(before_nav: bool):
+        cfg = demo_cfg(tiny_model, core={"output_before_nav": before_nav},
+                       nav={"mounting": {"euler_deg": [0.0, 0.0, 0.0], "status": "none"}})  # fmt: skip
+        core, frames = run(cfg, records, until_s=40)
+        t_up = core.nav.milestones["heading"] - GPS0
+        return t_up, [(t, s) for t, s in speeds(frames) if t < t_up - 0.1]
+
+    t_up, early = first_frames(True)
+    valid = [(t, s) for t, s in early if s.valid]
+    assert t_up > 5.0 and len(valid) > 0.8 * len([1 for t, _ in early if t > valid[0][0]]), (t_up, len(valid))
+    assert all(s.gnss_aided and s.degraded and s.direction_unknown for _, s in valid)
+    tt = np.array([t for t, _ in valid])
+    err = np.array([s.speed_mps for _, s in valid]) - drive.speed_ref.at(tt)
+    print(f"\nfilter up at {t_up:.1f} s; {len(valid)} receiver-speed frames from {tt[0]:.1f} s, "
+          f"RMSE {np.sqrt(np.nanmean(err**2)):.3f} m/s")
+    assert np.sqrt(np.nanmean(err**2)) < 0.2
+    _, early_off = first_frames(False)
+    assert not any(s.valid for _, s in early_off)
