@@ -183,9 +183,10 @@ class SpeedResult:
 
 
 def _first_valid_s(trace: RunTrace, t_start_s: float) -> float | None:
-    """Seconds from the drive's first IMU sample to the first valid speed frame on the bus."""
+    """Seconds from the drive's first IMU sample to the first valid speed frame on the bus (the frame
+    of that sample maps onto the drive's time within milliseconds: a negative rest is shown as 0)."""
     ok = np.flatnonzero(np.isfinite(np.asarray(trace.bus_speed_mps, dtype=float)))
-    return float(trace.t_bus_s[ok[0]] - t_start_s) if ok.size else None
+    return max(float(trace.t_bus_s[ok[0]] - t_start_s), 0.0) if ok.size else None
 
 
 def speed_experiment(

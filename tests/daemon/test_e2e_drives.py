@@ -43,7 +43,6 @@ SETTLE_S = 60.0
 # Drives on which the box from nothing misses a target today (docs/results.md has the figures):
 # expected failures, listed by name so that a fix shows as XPASS.
 KNOWN_MISSES = {
-    "kitti_0926_0087": "KITTI, started in motion on a straight road: heading found only at 67 s, frames invalid till then",
 }  # fmt: skip
 RESULTS: dict[str, dict] = {}
 

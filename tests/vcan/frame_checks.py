@@ -241,6 +241,10 @@ MEDIAN_TOL_S = {"fast": 0.001, "slow": 0.010}  # median interval: periods < 0.1 
 MAX_INTERVAL_PERIODS = 25  # no silence longer than 25 periods (0.5 s at 50 Hz) while the link is up
 MAX_KERNEL_LOST = 25  # frames the kernel accepts while `ip link set down` runs, then drops (0.5 s)
 RESUME_WITHIN_S = 0.5  # first frame after `ip link set up` completes
+# The daemon sends a status and a pseudo-odometer frame at the start of each time base besides its
+# 1 Hz schedule (start, coarse time, PPS sync: three in the first second of a drive), so the rates
+# are measured from this long after the first frame captured.
+STARTUP_S = 2.0
 
 
 @dataclass
@@ -368,7 +372,8 @@ def judge(evidence: dict, reference: list[Frame], checker: DbcChecker, rates_hz:
     for can_id, hz in sorted(rates_hz.items()):
         name = checker.name(Frame(0, can_id, False, b""))
         period = 1.0 / hz
-        clean = [f.t for f in captured if f.can_id == can_id and f.t < t_end_clean]
+        t0_clean = captured[0].t + STARTUP_S if captured else 0.0
+        clean = [f.t for f in captured if f.can_id == can_id and t0_clean <= f.t < t_end_clean]
         st = interval_stats(clean)
         fig["rates"][name] = {"clean": st}
         if st["n"] < 3:
