@@ -20,7 +20,9 @@ Figures:
   model load, opening the inputs, the window's one second of samples; the inputs start
   streaming when the process says READY=1 on its sd_notify socket, as it does to systemd, once
   it holds both ports open); ``first_frame_after_data_s`` from the first input byte. The instant
-  of the first valid frame is the daemon's own (``first_valid_frame_unix`` of its metrics file).
+  of the first valid frame is the daemon's own (``first_valid_frame_unix`` of its metrics file);
+  that frame is the receiver's ground speed where a fix comes before the network's window is
+  full (``core.output_before_nav``).
 
 - ``worst_over`` (with ``--worst-over``): recordings (``tools/drive_to_recording.py``, e.g. of the
   development drives with GNSS outages) replayed through the core as fast as possible, the default
