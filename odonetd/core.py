@@ -655,25 +655,34 @@ class ProcessingCore:
                 latency_ms=latency,
                 counter=counter,
             )
-        fix = c.last_fix
-        g = self.cfg.nav.gnss
-        sd_v = (fix.sd_v_mps if math.isfinite(fix.sd_v_mps) else g.velocity_fallback_sd_mps) if fix is not None else math.inf
-        sd_v = max(sd_v, g.velocity_min_sd_mps)
-        if (cfg.output_before_nav and fix is not None and fix.has_velocity and sd_v <= cfg.invalid_sd_mps
-                and 0.0 <= t - fix.t_s <= cfg.gnss_aided_within_s and fix.fix_type.name.lower() in g.fix_types):
-            # no mounting known: the receiver's ground speed is what the box knows best until the filter is up
-            return cf.SpeedFrame(
-                speed_mps=_clamp(math.hypot(float(fix.v_n[0]), float(fix.v_n[1])), 327.0),
-                speed_sd_mps=sd_v,
-                valid=True,
-                zero_velocity=False,
-                gnss_aided=True,
-                degraded=True,
-                direction_unknown=True,
-                latency_ms=latency,
-                counter=counter,
-            )
+        receiver = self._receiver_speed_frame(t, latency, counter) if cfg.output_before_nav else None
+        if receiver is not None:
+            return receiver
         return cf.SpeedFrame.not_available(counter)
+
+    def _receiver_speed_frame(self, t: float, latency: int | None, counter: int) -> cf.SpeedFrame | None:
+        """No mounting known and the filter not up: the ground speed of the last fix, if it is usable
+        (a type of ``nav.gnss.fix_types``, within ``core.gnss_aided_within_s``, its sAcc or
+        ``nav.gnss.velocity_fallback_sd_mps`` under ``core.invalid_sd_mps``), as the best speed there is."""
+        fix = self._c.last_fix
+        g = self.cfg.nav.gnss
+        if (fix is None or not fix.has_velocity or not 0.0 <= t - fix.t_s <= self.cfg.core.gnss_aided_within_s
+                or fix.fix_type.name.lower() not in g.fix_types):  # fmt: skip
+            return None
+        sd = max(fix.sd_v_mps if math.isfinite(fix.sd_v_mps) else g.velocity_fallback_sd_mps, g.velocity_min_sd_mps)
+        if sd > self.cfg.core.invalid_sd_mps:
+            return None
+        return cf.SpeedFrame(
+            speed_mps=_clamp(math.hypot(float(fix.v_n[0]), float(fix.v_n[1])), 327.0),
+            speed_sd_mps=sd,
+            valid=True,
+            zero_velocity=False,
+            gnss_aided=True,
+            degraded=True,
+            direction_unknown=True,
+            latency_ms=latency,
+            counter=counter,
+        )
 
     def _gnss_disagrees(self, t: float, sol: NavSolution | SpeedSolution) -> bool:
         """Usable fixes keep arriving but the filter has taken none for a while: the filter and GNSS

@@ -127,8 +127,9 @@ class IntegrityMonitor:
                 self._whole.popleft()
 
     def flag(self, t_s: float) -> bool:
-        """An inconsistency the navigator saw itself (fixes stepping away along one line: its velocity
-        off): latched as a window over its bound is, until GNSS confirms the filter. True at onset."""
+        """An inconsistency the navigator saw itself (fixes stepping away along one line, its velocity
+        off; a fix taken only through the lock-out escape): latched as a window over its bound is,
+        until GNSS confirms the filter. True at onset."""
         onset = not self._alarm
         self._t_bad = t_s
         self._whole.clear()
