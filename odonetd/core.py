@@ -21,7 +21,8 @@ filter's forward speed as label while it is GNSS-aided (:meth:`ProcessingCore._o
 (:class:`odonetd.speed.pseudo_odometer.PseudoOdometer`) -> (6) the filtered network speed goes
 to the navigator as the pseudo-odometer measurement and the standstill flag as its ZUPT/ZARU
 switch; until the navigator knows the forward axis, the network reads body axes and the switch is
-the IMU-only detector's instead (:mod:`odonetd.nav.standstill_detector`) -> (7) at the configured
+the IMU-only detector's instead (:mod:`odonetd.nav.standstill_detector`), as it is in an outage
+where the navigator refuses the network (``Navigator.network_refused``) -> (7) at the configured
 rates: the speed frame (the filter's forward speed at the wheel point, its std from the covariance,
 flags), the status and pseudo-odometer frames, or CCVS1, encoded by
 :mod:`firmware_protocol.can_frames`; optionally UBX-ESF-MEAS.
@@ -47,7 +48,8 @@ Flags of the speed frame:
   direction unknown: each is then the best speed there is.
 - ``gnss_aided``: a fix was used within ``core.gnss_aided_within_s``.
 - ``zero_velocity``: the standstill switch the navigator is using for ZUPT/ZARU (the network's
-  zero-velocity test, or the IMU detector's before the forward axis is known) AND the filter's
+  zero-velocity test, or the IMU detector's before the forward axis is known and where the network
+  is refused in an outage) AND the filter's
   forward speed not clearly above the detector's threshold: ``|speed| <= speed.zero_velocity_mps +
   2 sd``. A false standstill of the network while the filter knows the vehicle is moving is thus
   not claimed on the bus.
@@ -536,7 +538,8 @@ class ProcessingCore:
                 self._gb, self._ab = st.b_g, st.b_a
             if self.wheel_line is not None:
                 self._wheel_line(t, omega, f)
-            if self.standstill is not None and not self.nav.forward_axis_known:
+            network_flag = self.nav.forward_axis_known and not self.nav.network_refused
+            if self.standstill is not None and not network_flag:
                 still = self.standstill.push(t, raw[0:3], raw[3:6])
                 if still is not None:
                     self.nav.set_stationary(t, still, "imu")
@@ -553,7 +556,7 @@ class ProcessingCore:
                 if self.nav_running and self.nav.state is not None:
                     if not self._wheel_line_live(t):
                         self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo")
-                    if self.nav.forward_axis_known:
+                    if self.nav.forward_axis_known and not self.nav.network_refused:
                         self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity, "pseudo")
         return self._outputs(t, tstate, pseudo)
 

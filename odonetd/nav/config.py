@@ -190,11 +190,21 @@ class OdometerConfig:
         1.0, lo=0.0, hi=10.0, unit="m/s",
         doc="without a usable fix, the pseudo-odometer is not used at all (counted "
         "pseudo_odo_refused_in_outage; NHC and the wheel line stay), nor the network's standstill flag "
-        "(counted zupt_refused_in_outage), while the mean of the network's error "
+        "(counted zupt_refused_in_outage; the IMU-only detector's flag is used instead), while the mean of "
+        "the network's error "
         "against the GNSS-aided speed measured before the outage (its bias on this drive, over "
         "calibration_check_window_s; none where the learned calibration is applied) is larger than this: "
         "an outage integrates a bias of metres per second into position, further than NHC alone lets it "
         "drift, while a zero-mean error of the same size averages out (0: never refused)",
+    )
+    outage_refuse_unverified: bool = param(
+        True,
+        doc="without a usable fix, the pseudo-odometer and the network's standstill flag are also not used "
+        "(counted pseudo_odo_unverified_in_outage; NHC, the wheel line and the IMU-only standstill detector "
+        "stay, as with outage_refuse_above_mps) while the network's error "
+        "against the GNSS-aided speed has been measured on this drive for less than "
+        "calibration_check_min_s: a network not yet checked on this car is of unknown depth, and an "
+        "outage in the first minute after the mounting is found is driven on NHC alone",
     )
     calibration_check_lag_s: float = param(
         30.0, lo=1.0, hi=3600.0, unit="s",

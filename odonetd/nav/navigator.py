@@ -211,6 +211,14 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         return self._search is None
 
     @property
+    def network_refused(self) -> bool:
+        """The network (speed and standstill flag) is not used in this outage
+        (``odometer.outage_refuse_above_mps``, ``odometer.outage_refuse_unverified``): the standstill
+        is then the IMU-only detector's, as before the forward axis is known."""
+        oe = self._outage_err
+        return oe is not None and oe.refused
+
+    @property
     def C_bv(self) -> Array:
         return self._C_bv.copy()
 

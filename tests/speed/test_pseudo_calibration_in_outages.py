@@ -56,8 +56,8 @@ def _run(res, apply_in_outages: str, kind: str = "jump", outage_error_tau_s: flo
         lever_arms=LeverArmConfig(gnss_antenna_v_m=la.antenna_from_imu_v, wheel_point_v_m=tuple(-np.asarray(la.imu_from_axle_v))),
         mounting=MountingConfig(euler_deg=tuple(np.degrees(dcm_to_euler(res.C_bv))), status="coarse"),
         # the check's lag and evidence shortened to fit the 45 s of driving before this outage
-        odometer=OdometerConfig(pseudo_calibration_in_outages=apply_in_outages, calibration_check_lag_s=10.0,
-                                calibration_check_min_s=10.0, outage_error_tau_s=outage_error_tau_s, **odometer),
+        odometer=OdometerConfig(**{"pseudo_calibration_in_outages": apply_in_outages, "calibration_check_lag_s": 10.0,
+                                   "calibration_check_min_s": 10.0, "outage_error_tau_s": outage_error_tau_s, **odometer}),
     )
     nav = Navigator(cfg)
     if nav_out is not None:
@@ -198,3 +198,21 @@ def test_a_network_far_off_before_the_outage_is_refused_in_it(sim):
     assert used < -0.5  # the setting matters: the biased network drags the speed down
     assert abs(raised) < abs(used)
     assert abs(refused) < 0.3
+
+
+def test_a_network_not_yet_checked_on_this_drive_is_not_used_in_an_outage(sim):
+    """The same network 2.5 m/s low, but the outage comes before its error has been measured for
+    calibration_check_min_s (here 120 s, the outage at 50 s): with outage_refuse_unverified (the
+    default) it is not used in the outage (counted as unverified, not as refused for its bias), and
+    the outage speed is what NHC alone gives; without the rule, nothing stops it and it drags the
+    speed down."""
+    navs: list = []
+    unchecked = _run(sim, "never", "biased", outage_error_tau_s=5.0, calibration_check_min_s=120.0, nav_out=navs)[0]
+    trusted = _run(sim, "never", "biased", outage_error_tau_s=5.0, calibration_check_min_s=120.0,
+                   outage_refuse_unverified=False, nav_out=navs)[0]  # fmt: skip
+    print(f"\nnetwork 2.5 m/s low, never checked: mean speed error in the outage {unchecked:+.2f} refused, {trusted:+.2f} used")
+    c, c_trusted = navs[0].health.counters, navs[1].health.counters
+    assert c["pseudo_odo_unverified_in_outage"] == 1 and c["pseudo_odo_refused_in_outage"] == 0
+    assert c_trusted["pseudo_odo_unverified_in_outage"] == 0 and c_trusted["pseudo_odo_refused_in_outage"] == 0
+    assert trusted < -0.5
+    assert abs(unchecked) < 0.3

@@ -7,7 +7,8 @@ GNSS-aided speed. In an outage the speed is used with the network's own error as
 Gauss-Markov state riding in the offset state (:meth:`OdometerAiding._outage_error_update`),
 started at zero when the fixes stop, with o (and s, where ``odometer.pseudo_calibration_in_outages``
 applies them) kept aside and restored; a network whose mean error before the outage exceeds
-``odometer.outage_refuse_above_mps`` is not used in it. A wheel odometer (and the wheel line) is a
+``odometer.outage_refuse_above_mps`` is not used in it, nor one whose error has not been measured
+for ``odometer.calibration_check_min_s`` (``odometer.outage_refuse_unverified``). A wheel odometer (and the wheel line) is a
 plain forward-speed update of the wheel point.
 """
 
@@ -36,7 +37,7 @@ class _OutageError:
     calib_var: float
     applied: bool  # the learned scale/offset are applied in this outage (then e decays to that offset)
     sd_mps: float  # steady-state std of e in this outage
-    refused: bool = False  # the network is not used in this outage (odometer.outage_refuse_above_mps)
+    refused: bool = False  # the network is not used in this outage (odometer.outage_refuse_above_mps, _unverified)
 
     @property
     def mean_mps(self) -> float:
@@ -122,12 +123,16 @@ class OdometerAiding:
             recent = self._calib_check.rms_error_mps(applied)
             bias = None if applied else self._calib_check.mean_error_mps()  # applied: the calibration removes it
             refused = oc.outage_refuse_above_mps > 0.0 and bias is not None and abs(bias) > oc.outage_refuse_above_mps
+            unverified = oc.outage_refuse_unverified and not applied and bias is None
             if oc.outage_error_from_recent and recent is not None and recent > sd:
                 sd = recent
                 self._health.count("pseudo_odo_outage_sd_raised")
-            oe = self._outage_err = _OutageError(t, self._odo_offset, float(self._ekf.P[i, i]), applied, sd, refused)
+            oe = self._outage_err = _OutageError(t, self._odo_offset, float(self._ekf.P[i, i]), applied, sd,
+                                                 refused or unverified)  # fmt: skip
             if refused:
                 self._health.count("pseudo_odo_refused_in_outage")
+            elif unverified:
+                self._health.count("pseudo_odo_unverified_in_outage")
             P = self._ekf.P
             P[i, :] = 0.0
             P[:, i] = 0.0

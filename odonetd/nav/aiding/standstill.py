@@ -10,8 +10,10 @@ flag of either is not used
   ``zupt.gnss_moving_speed_mps``): a ZUPT against a moving car drags the velocity to zero, and the
   gate then refuses the fixes that were right (counted ``zupt_refused_gnss_moving``);
 - (the network's) in an outage where the network itself is refused
-  (``odometer.outage_refuse_above_mps``): a network that reads this car's speed metres per second
-  wrong also reads its driving as standstills (counted ``zupt_refused_in_outage``).
+  (``odometer.outage_refuse_above_mps``, ``odometer.outage_refuse_unverified``): a network that
+  reads this car's speed metres per second wrong, or has not been checked on it yet, may read its
+  driving as standstills (counted ``zupt_refused_in_outage``); the core then gives the IMU-only
+  detector's flag instead (``Navigator.network_refused``).
 
 Either count is once per episode of a refused flag. While a standstill is in use,
 every ``zupt.interval_s``: ZUPT on the NED velocity, then ZARU on the mean bias-compensated rate
