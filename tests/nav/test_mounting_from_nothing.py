@@ -104,10 +104,13 @@ def test_an_outage_that_begins_during_the_search_is_driven_with_the_mounting():
     60 s. Without NHC and odometers (they wait for the mounting) the consumer MEMS drifts hundreds
     of metres; with the search concluded on what it had when the fixes stopped
     (mounting.search_min_time_at_loss_s), the outage is driven with NHC and a pseudo-odometer.
-    Measured: 4.1 m with the rule, 260 m without (the mounting found only 74 s after the loss)."""
+    Measured: 4.1 m with the rule, 260 m without (the mounting found only 74 s after the loss).
+    The simulated network is known to be right (no bias), so it is used although the outage
+    begins before its error could be measured (odometer.outage_refuse_unverified off; with it on,
+    as shipped, the outage is driven on NHC alone: 46 m)."""
     import dataclasses
 
-    from odonetd.nav.config import MountingConfig
+    from odonetd.nav.config import MountingConfig, OdometerConfig
     from nav_simrun import horizontal
 
     res = simulate("urban_loop", ImuErrors.consumer_mems(), GnssConfig(), mounting=ORIENTATIONS["gnssimu-like, upside down"],
@@ -117,7 +120,8 @@ def test_an_outage_that_begins_during_the_search_is_driven_with_the_mounting():
     def cfg(at_loss_s: float) -> NavConfig:
         return NavConfig(lever_arms=LeverArmConfig(gnss_antenna_v_m=la.antenna_from_imu_v,
                                                    wheel_point_v_m=tuple(-np.asarray(la.imu_from_axle_v))),
-                         mounting=MountingConfig(search_min_time_at_loss_s=at_loss_s))  # fmt: skip
+                         mounting=MountingConfig(search_min_time_at_loss_s=at_loss_s),
+                         odometer=OdometerConfig(outage_refuse_unverified=False))  # fmt: skip
 
     t_coarse = run(res, cfg(2.5)).nav.milestones["mounting_coarse"]  # all fixes: the search concludes by itself
     a, b = t_coarse - 1.5, t_coarse + 58.5
