@@ -8,8 +8,8 @@ Gauss-Markov state riding in the offset state (:meth:`OdometerAiding._outage_err
 started at zero when the fixes stop, with o (and s, where ``odometer.pseudo_calibration_in_outages``
 applies them) kept aside and restored; a network whose mean error before the outage exceeds
 ``odometer.outage_refuse_above_mps`` is not used in it, nor one whose error has not been measured
-for ``odometer.calibration_check_min_s`` (``odometer.outage_refuse_unverified``). A wheel odometer (and the wheel line) is a
-plain forward-speed update of the wheel point.
+for ``odometer.calibration_check_min_s`` (``odometer.outage_refuse_unverified``). A wheel odometer
+(and the wheel line) is a plain forward-speed update of the wheel point.
 """
 
 from __future__ import annotations
