@@ -201,10 +201,10 @@ class OdometerConfig:
         True,
         doc="without a usable fix, the pseudo-odometer and the network's standstill flag are also not used "
         "(counted pseudo_odo_unverified_in_outage; NHC, the wheel line and the IMU-only standstill detector "
-        "stay, as with outage_refuse_above_mps) while the network's error "
-        "against the GNSS-aided speed has been measured on this drive for less than "
-        "calibration_check_min_s: a network not yet checked on this car is of unknown depth, and an "
-        "outage in the first minute after the mounting is found is driven on NHC alone",
+        "stay, as with outage_refuse_above_mps) while the network has been compared with the GNSS-aided "
+        "speed on this drive for less than calibration_check_min_s: a network not yet checked on this car "
+        "is of unknown depth, so an outage that comes that soon after the mounting is found is driven on "
+        "NHC alone",
     )
     calibration_check_lag_s: float = param(
         30.0, lo=1.0, hi=3600.0, unit="s",

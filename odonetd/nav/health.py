@@ -35,7 +35,7 @@ INPUT_COUNTERS = (
     "speed_mounting_unknown",  # odometer speeds left out while the mounting is searched (odonetd.nav.mount_search)
     "imu_noise_raised",  # the process noise raised to the IMU noise measured at a standstill (odonetd.nav.imu_noise)
     "pseudo_odo_refused_in_outage",  # the network's recent error too large to use it in this outage
-    "pseudo_odo_unverified_in_outage",  # the network's error not yet measured on this drive: not used in this outage
+    "pseudo_odo_unverified_in_outage",  # the network not yet compared with GNSS for long enough on this drive: not used in this outage
     "zupt_refused_in_outage",  # a standstill flagged by the network not used: the network is refused in this outage
     "zupt_refused_gnss_moving",  # a standstill flagged by the network not used: GNSS measures the car moving
     "pseudo_odo_outage_sd_raised",  # an outage's network error std raised to its measured RMS (odometer.outage_error_from_recent)
