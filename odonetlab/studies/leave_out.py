@@ -542,21 +542,6 @@ def write_report(report: Mapping[str, Any], out_dir: Path) -> tuple[Path, Path, 
 # -------------------------------------------------------------------------------------- main
 
 
-def clean_trainable(drives: Mapping, log: ProgressFn) -> tuple[dict, dict[str, str]]:
-    """(name -> cleaned drive, name -> why the offline cleaning refused it: such a drive trains no
-    model, and is still scored when left out: the daemon needs no offline cleaning)."""
-    from odonetlab.speed.dataset import clean_drive
-
-    cds, refused = {}, {}
-    for name, d in drives.items():
-        try:
-            cds[name] = clean_drive(d)
-        except ValueError as exc:
-            refused[name] = " ".join(str(exc).split())
-            log(f"{name}: not used for training: {refused[name]}")
-    return cds, refused
-
-
 def run_study(cfg: StudyConfig, command: str, log: ProgressFn = lambda m: print(m, file=sys.stderr, flush=True)) -> dict[str, Any]:
     from odonetd.data.drive import find_drives, load_drive
 
@@ -571,7 +556,10 @@ def run_study(cfg: StudyConfig, command: str, log: ProgressFn = lambda m: print(
     else:
         all_folds, skipped = lodo_folds(vehicle_of)
     folds = select_folds(all_folds, cfg.only)
-    cds, refused = clean_trainable(drives, log)
+    # a drive the offline cleaning refuses trains no model, and is still scored when left out:
+    # the daemon needs no offline cleaning
+    refused: dict[str, str] = {}
+    cds = pipeline.clean_drives(drives.items(), log=log, refused=refused)
     t_all = time.perf_counter()
     for f in folds:
         for seed in cfg.seeds:

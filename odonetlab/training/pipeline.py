@@ -6,11 +6,12 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from odonetd.data.drive import find_drives, load_drive
+from odonetd.data.drive import Drive, find_drives, load_drive
 from odonetlab.speed import metrics
 from odonetd.speed.config import SpeedConfig
 from odonetd.speed.cleaning import SAMPLE_RATE_HZ, WINDOW_SAMPLES
@@ -31,24 +32,31 @@ DEFAULT_DRIVES = REPO.parent / "shared" / "data" / "drives"
 DEFAULT_TRAIN = TrainConfig()
 
 
-def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_source: str = "auto", log=print,
-              refused: dict[str, str] | None = None) -> dict[str, CleanedDrive]:
-    """The named drives (all under ``root`` for None) cleaned for training. With ``refused`` a
-    dict, a drive the offline cleaning cannot use (no mounting without 20 s of moving GNSS, say)
-    is recorded there with the reason and left out; otherwise its error stops the run."""
+def clean_drives(drives: Iterable[tuple[str, Drive]], bias_source: str = "auto", log=print,
+                 refused: dict[str, str] | None = None) -> dict[str, CleanedDrive]:
+    """The (name, drive) pairs cleaned for training (:func:`clean_drive`). With ``refused`` a dict,
+    a drive the offline cleaning cannot use (no mounting without 20 s of moving GNSS, say) is
+    recorded there with the reason and left out; otherwise its error stops the run."""
     out = {}
-    for p in find_drives(root):
-        if names is not None and p.name not in names:
-            continue
+    for name, drive in drives:
         try:
-            out[p.name] = clean_drive(load_drive(p), bias_source=bias_source)
+            out[name] = clean_drive(drive, bias_source=bias_source)
         except ValueError as exc:
             if refused is None:
                 raise
-            refused[p.name] = " ".join(str(exc).split())
-            log(f"{p.name}: not used for training: {refused[p.name]}")
+            refused[name] = " ".join(str(exc).split())
+            log(f"{name}: not used for training: {refused[name]}")
             continue
-        log(f"cleaned {p.name}: {len(out[p.name])} samples at 50 Hz, {out[p.name].compensation.describe()}")
+        log(f"cleaned {name}: {len(out[name])} samples at 50 Hz, {out[name].compensation.describe()}")
+    return out
+
+
+def clean_all(root: Path = DEFAULT_DRIVES, names: list[str] | None = None, bias_source: str = "auto", log=print,
+              refused: dict[str, str] | None = None) -> dict[str, CleanedDrive]:
+    """The named drives (all under ``root`` for None) loaded and cleaned (:func:`clean_drives`),
+    one at a time."""
+    paths = [p for p in find_drives(root) if names is None or p.name in names]
+    out = clean_drives(((p.name, load_drive(p)) for p in paths), bias_source=bias_source, log=log, refused=refused)
     if not out:
         raise SystemExit(f"no drive folders under {root}")
     return out
