@@ -3,12 +3,17 @@
 
     python tools/bench_profile.py                  # stage table (wall time, no profiler overhead)
     python tools/bench_profile.py --cprofile 25    # the cProfile top 25 by own time instead
+    python tools/bench_profile.py --cprofile 40 --slowest 97 --sort cumtime   # only the samples above the p97
 
 The replay is that of ``tools/bench.py`` (the demo drive's recording through
 ``ProcessingCore.feed``). Stages are timed by wrapping the functions that implement them with
 ``time.perf_counter`` (inclusive times; nested stages are subtracted from their parent, so the
 rows add up to the total). A stage whose function does not exist in the tree being measured is
 left out. Figures are microseconds per IMU sample (total over the replay / IMU samples).
+
+``--slowest P``: what the slowest samples (those that make the p99) do. A first replay times every
+IMU sample's ``feed`` (thread CPU); a second one, a fresh core on the same records (the replay is
+deterministic), runs the profiler only around the samples that were above the P-th percentile.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ import pstats
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -112,9 +119,35 @@ def replay(records, core) -> tuple[float, int]:
     return CLOCK() - t0, n_imu
 
 
+def slowest_records(records, onnx: Path, card: Path, percentile: float) -> set[int]:
+    """Indices of the IMU sample records whose ``feed`` took more thread CPU than the
+    ``percentile``-th percentile of all of them (printed with the p50 and p99)."""
+    cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
+    core = ProcessingCore(cfg, load_model(cfg))
+    cost: dict[int, float] = {}
+    for i, r in enumerate(records):
+        if r.source == "note":
+            continue
+        a = time.thread_time()
+        core.feed(r.source, r.payload, r.t_rx)
+        b = time.thread_time()
+        core.tick(r.t_rx)
+        if r.source == "imu" and r.payload[3] == 0x01:
+            cost[i] = (b - a) * 1e6
+    v = np.array(list(cost.values()))
+    thr = float(np.percentile(v, percentile))
+    only = {i for i, x in cost.items() if x >= thr}
+    print(f"{v.size} IMU samples, thread CPU p50 {np.percentile(v, 50):.0f} p99 {np.percentile(v, 99):.0f} us; "
+          f"profiling the {len(only)} at or above the p{percentile:g} ({thr:.0f} us)")
+    return only
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cprofile", type=int, default=0, metavar="N", help="also print the cProfile top N by own time")
+    ap.add_argument("--slowest", type=float, default=0.0, metavar="P",
+                    help="with --cprofile: profile only the samples above the P-th percentile (e.g. 97)")
+    ap.add_argument("--sort", default="tottime", choices=("tottime", "cumtime"), help="cProfile order")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--cpu", action="store_true", help="this thread's CPU time instead of wall time (a loaded machine)")
     args = ap.parse_args(argv)
@@ -128,14 +161,26 @@ def main(argv: list[str] | None = None) -> int:
     _, rec = ensure_demo_drive()
     records = list(read_recording(rec))
     if args.cprofile:
+        only = slowest_records(records, onnx, card, args.slowest) if args.slowest else None
         cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
         core = ProcessingCore(cfg, load_model(cfg))
         pr = cProfile.Profile()
-        pr.enable()
-        replay(records, core)
-        pr.disable()
+        if only is None:
+            pr.enable()
+            replay(records, core)
+            pr.disable()
+        else:
+            for i, r in enumerate(records):
+                if r.source == "note":
+                    continue
+                if i in only:
+                    pr.enable()
+                core.feed(r.source, r.payload, r.t_rx)
+                if i in only:
+                    pr.disable()
+                core.tick(r.t_rx)
         s = io.StringIO()
-        pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(args.cprofile)
+        pstats.Stats(pr, stream=s).sort_stats(args.sort).print_stats(args.cprofile)
         text = s.getvalue()
         print(text[text.find("   ncalls"):] if "ncalls" in text else text)
         return 0
