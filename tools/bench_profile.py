@@ -144,7 +144,7 @@ def slowest_records(records, onnx: Path, card: Path, percentile: float) -> set[i
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cprofile", type=int, default=0, metavar="N", help="also print the cProfile top N by own time")
+    ap.add_argument("--cprofile", type=int, default=0, metavar="N", help="the cProfile top N (by --sort) instead of the stage table")
     ap.add_argument("--slowest", type=float, default=0.0, metavar="P",
                     help="with --cprofile: profile only the samples above the P-th percentile (e.g. 97)")
     ap.add_argument("--sort", default="tottime", choices=("tottime", "cumtime"), help="cProfile order")
