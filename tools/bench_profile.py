@@ -106,34 +106,45 @@ def install(acc: dict) -> None:
             setattr(owner, attr, _wrap(acc, name)(fn))
 
 
-def replay(records, core) -> tuple[float, int]:
+def new_core(onnx: Path, card: Path) -> ProcessingCore:
+    """A fresh processing core configured as ``tools/bench.py`` configures it."""
+    cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
+    return ProcessingCore(cfg, load_model(cfg))
+
+
+def is_imu_sample(r) -> bool:
+    return r.source == "imu" and r.payload[3] == 0x01  # an IMU_SAMPLE frame
+
+
+def replay(records, core, around=None) -> tuple[float, int]:
+    """The records through ``core`` (``feed`` + ``tick``, as the bench); (seconds, IMU samples).
+    ``around(i, record, feed)``, if given, makes each record's ``feed`` call (to time or profile it)."""
     n_imu = 0
     t0 = CLOCK()
-    for r in records:
+    for i, r in enumerate(records):
         if r.source == "note":
             continue
-        core.feed(r.source, r.payload, r.t_rx)
+        if around is None:
+            core.feed(r.source, r.payload, r.t_rx)
+        else:
+            around(i, r, core.feed)
         core.tick(r.t_rx)
-        if r.source == "imu" and r.payload[3] == 0x01:
-            n_imu += 1
+        n_imu += is_imu_sample(r)
     return CLOCK() - t0, n_imu
 
 
 def slowest_records(records, onnx: Path, card: Path, percentile: float) -> set[int]:
     """Indices of the IMU sample records whose ``feed`` took more thread CPU than the
     ``percentile``-th percentile of all of them (printed with the p50 and p99)."""
-    cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
-    core = ProcessingCore(cfg, load_model(cfg))
     cost: dict[int, float] = {}
-    for i, r in enumerate(records):
-        if r.source == "note":
-            continue
+
+    def timed(i, r, feed) -> None:
         a = time.thread_time()
-        core.feed(r.source, r.payload, r.t_rx)
-        b = time.thread_time()
-        core.tick(r.t_rx)
-        if r.source == "imu" and r.payload[3] == 0x01:
-            cost[i] = (b - a) * 1e6
+        feed(r.source, r.payload, r.t_rx)
+        if is_imu_sample(r):
+            cost[i] = (time.thread_time() - a) * 1e6
+
+    replay(records, new_core(onnx, card), timed)
     v = np.array(list(cost.values()))
     thr = float(np.percentile(v, percentile))
     only = {i for i, x in cost.items() if x >= thr}
@@ -162,23 +173,21 @@ def main(argv: list[str] | None = None) -> int:
     records = list(read_recording(rec))
     if args.cprofile:
         only = slowest_records(records, onnx, card, args.slowest) if args.slowest else None
-        cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
-        core = ProcessingCore(cfg, load_model(cfg))
         pr = cProfile.Profile()
-        if only is None:
+
+        def profiled(i, r, feed) -> None:  # the slowest samples' feed calls only
+            if i in only:
+                pr.enable()
+            feed(r.source, r.payload, r.t_rx)
+            if i in only:
+                pr.disable()
+
+        if only is None:  # the whole replay
             pr.enable()
-            replay(records, core)
+            replay(records, new_core(onnx, card))
             pr.disable()
         else:
-            for i, r in enumerate(records):
-                if r.source == "note":
-                    continue
-                if i in only:
-                    pr.enable()
-                core.feed(r.source, r.payload, r.t_rx)
-                if i in only:
-                    pr.disable()
-                core.tick(r.t_rx)
+            replay(records, new_core(onnx, card), profiled)
         s = io.StringIO()
         pstats.Stats(pr, stream=s).sort_stats(args.sort).print_stats(args.cprofile)
         text = s.getvalue()
@@ -186,9 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     acc: dict[str, float] = {}
     install(acc)
-    cfg = config_from_mapping(bench.cfg_mapping(onnx, card))
-    core = ProcessingCore(cfg, load_model(cfg))
-    wall, n = replay(records, core)
+    wall, n = replay(records, new_core(onnx, card))
     own = dict(acc)
     for name, parent, _, _ in STAGES:
         if parent is not None and name in acc and parent in own:
