@@ -532,12 +532,13 @@ class ProcessingCore:
             self.nav_running = True
             self.health.set_state("nav", "running", f"time {tstate}")
         if self.nav_running:
+            fixes = self.nav.fixes_applied
             self.nav.add_imu(t, omega, f)
             st = self.nav.state
             if st is not None:
                 self._gb, self._ab = st.b_g, st.b_a
             if self.wheel_line is not None:
-                self._wheel_line(t, omega, f)
+                self._wheel_line(t, omega, f, busy=self.nav.fixes_applied != fixes)
             network_flag = self.nav.forward_axis_known and not self.nav.network_refused
             if self.standstill is not None and not network_flag:
                 still = self.standstill.push(t, raw[0:3], raw[3:6])
@@ -560,13 +561,14 @@ class ProcessingCore:
                         self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity, "pseudo")
         return self._outputs(t, tstate, pseudo)
 
-    def _wheel_line(self, t: float, omega: np.ndarray, f: np.ndarray) -> None:
+    def _wheel_line(self, t: float, omega: np.ndarray, f: np.ndarray, busy: bool) -> None:
         """(3b) the wheel-rotation line (:mod:`odonetd.speed.wheel_line`): the raw sample and the
-        navigator's speed track in, a wheel-speed measurement to the navigator when one is made."""
+        navigator's speed track in, a wheel-speed measurement to the navigator when one is made;
+        ``busy``: the sample carried a GNSS fix (the line's own work then waits a sample)."""
         track = self.nav.speed_track()
         if track is None:
             return
-        m = self.wheel_line.push(t, omega, f, track)
+        m = self.wheel_line.push(t, omega, f, track, busy)
         if m is not None:
             self.nav.add_speed(m.t_s, m.speed_mps, m.sigma_mps, "wheel_line")
             self._c.wheel_line_t = t

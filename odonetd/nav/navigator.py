@@ -112,6 +112,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         self._events: list[tuple[float, int, str, Any]] = []  # (t, seq, kind, payload), a heap
         self._seq = 0
         self._steps = 0
+        self.fixes_applied = 0  # GNSS fixes the IMU has reached (applied or refused): the core's sign of a heavy sample
         self._track_mps = 0.0  # see speed_track
         self._track_epoch = 0
         if C_bv is not None:  # a mounting given (an estimator's) replaces the config's and the restored one
@@ -461,6 +462,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
 
     def _apply_event(self, kind: str, t_e: float, payload: Any) -> None:
         if kind == "gnss":
+            self.fixes_applied += 1
             self._gnss(payload)
         elif kind == "speed":
             speed, sigma, source = payload

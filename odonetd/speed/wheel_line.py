@@ -45,8 +45,8 @@ offset within ``confirm_mps`` of this one.
 
 The work of a column is spread over the samples that follow it, so that no one sample carries it
 all: the spectrum on the column's own sample, the k evidence on the next, then the segment's search
-in blocks of ``SEARCH_BLOCK`` candidates, one block per sample (all of it done before the next
-column). The values are those of doing it at once; a measurement comes out on the sample that ends
+in blocks of at most ``SEARCH_BLOCK`` candidates, one block per sample (all of it done before the next
+column); a sample that already carries a GNSS update does no step (``push``'s ``busy``). The values are those of doing it at once; a measurement comes out on the sample that ends
 the search, carried to that sample along the track with the drift found
 (``track(t) - v(t) = d + r (t - t_column)``).
 """
@@ -67,10 +67,12 @@ from odonetd.speed.window import RingWindow
 
 Array = np.ndarray
 
-# offset/drift candidates scored per sample when a segment is searched: the search is spread over
-# ceil(candidates / SEARCH_BLOCK) samples (4 with the default grids). Fewer, larger blocks deliver the
-# measurement sooner: its delay feeds back into the next segments through the filter's speed.
-SEARCH_BLOCK = 640
+# offset/drift candidates scored per sample at most when a segment is searched: the search is spread
+# evenly over ceil(candidates / SEARCH_BLOCK) samples (11 with the default grids, 0.22 s), a block
+# sized so that a sample carrying one costs no more than one carrying a GNSS update
+# (docs/performance.md). Fewer, larger blocks deliver the measurement sooner (its delay feeds back
+# into the next segments through the filter's speed) but make the slowest samples of an outage.
+SEARCH_BLOCK = 256
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,9 @@ def whitened_log_power(x: Array, whiten_bins: int) -> Array:
     logp = np.log(p + 1e-30)
     half = whiten_bins // 2
     padded = np.concatenate((np.repeat(logp[:1], half, axis=0), logp, np.repeat(logp[-1:], half, axis=0)))  # edge values
-    windows = np.lib.stride_tricks.sliding_window_view(padded, whiten_bins, axis=0)  # (bins, ch, w)
+    b, c = padded.strides
+    windows = np.lib.stride_tricks.as_strided(padded, (logp.shape[0], logp.shape[1], whiten_bins), (b, c, b),
+                                              writeable=False)  # (bins, ch, w): whiten_bins bins from each
     # the median of the (odd) whiten_bins values: the middle one
     return logp - np.partition(windows, half, axis=2)[..., half]
 
@@ -128,15 +132,20 @@ def line_score(
     at the same frequencies, so their combination is looked up once); ``f1_hz`` (columns,
     candidates): the fundamental each candidate puts at each column. Terms outside [f_lo, f_hi] are
     left out; a candidate without any is -inf. Linear interpolation between bins. ``per_row``: a
-    score per row of ``L`` (rows, candidates) instead of over all of them (candidates,): the rows are
-    then channels of one column (the k evidence per channel).
+    score per row of ``L`` (rows, candidates) instead of over all of them (candidates,), with
+    ``f1_hz`` (candidates,) the same for every row: the rows are then channels of one column (the k
+    evidence per channel), and the bins and weights are worked out once for all of them.
     """
     n_bins = L.shape[1]
-    L_flat = np.ascontiguousarray(L).ravel()
-    row0 = (np.arange(L.shape[0]) * n_bins)[:, None]  # flat index of each row's bin 0
-    shape = f1_hz.shape if per_row else f1_hz.shape[1:]
-    score = np.zeros(shape)
-    terms = np.zeros(shape)
+    if per_row:
+        L_rows = np.ascontiguousarray(L)
+        score = np.zeros((L.shape[0], f1_hz.shape[0]))
+        terms = np.zeros(f1_hz.shape[0])
+    else:
+        L_flat = np.ascontiguousarray(L).ravel()
+        row0 = (np.arange(L.shape[0]) * n_bins)[:, None]  # flat index of each row's bin 0
+        score = np.zeros(f1_hz.shape[1:])
+        terms = np.zeros(f1_hz.shape[1:])
     for h in harmonics:
         f = f1_hz if h == 1 else h * f1_hz
         off = (f < f_lo) | (f > f_hi)
@@ -144,16 +153,25 @@ def line_score(
         np.clip(x, 0.0, n_bins - 1.001, out=x)
         i0 = x.astype(np.intp)
         w = x - i0
-        i0 += row0
         # (1 - w) L[i0] + w L[i0 + 1], in place (the terms outside [f_lo, f_hi] zero)
-        val = np.take(L_flat, i0)
-        val *= 1.0 - w
-        i0 += 1
-        upper = np.take(L_flat, i0)
-        upper *= w
-        val += upper
-        val[off] = 0.0
-        score += val if per_row else val.sum(axis=0)
+        if per_row:
+            val = np.take(L_rows, i0, axis=1)
+            val *= 1.0 - w
+            upper = np.take(L_rows, i0 + 1, axis=1)
+            upper *= w
+            val += upper
+            val[:, off] = 0.0
+            score += val
+        else:
+            i0 += row0
+            val = np.take(L_flat, i0)
+            val *= 1.0 - w
+            i0 += 1
+            upper = np.take(L_flat, i0)
+            upper *= w
+            val += upper
+            val[off] = 0.0
+            score += val.sum(axis=0)
         ok = ~off
         terms += ok if per_row else ok.sum(axis=0)
     return np.where(terms > 0, score / np.maximum(terms, 1.0), -np.inf)
@@ -245,8 +263,14 @@ class WheelLine:
         """The weights come from the line's evidence (this drive's, or restored), not the equal default."""
         return self._w_learned
 
-    def push(self, t_s: float, omega_b: Array, f_b: Array, track: SpeedTrack) -> WheelLineSpeed | None:
-        """One IMU sample (any fixed axes) and the navigator's speed track; a measurement when one is due."""
+    def push(
+        self, t_s: float, omega_b: Array, f_b: Array, track: SpeedTrack, busy: bool = False
+    ) -> WheelLineSpeed | None:
+        """One IMU sample (any fixed axes) and the navigator's speed track; a measurement when one is due.
+
+        ``busy``: this sample already carries heavy work (a GNSS update): the pending column's step
+        waits for the next sample, so that the two do not add up on one (a column's steps take a
+        few of its ``hop_samples``; one still pending at the next column is finished then)."""
         cfg = self.cfg
         dt = t_s - self._last_t
         if track.epoch != self._epoch or dt <= 0.0 or dt > 1.5 / self.rate_hz:
@@ -266,7 +290,7 @@ class WheelLine:
                 while self._job is not None:
                     self._step_job(t_s, track)
             self._job = self._column(t_s, self._imu.view()[0].copy(), self._nav.view()[0].copy(), track)
-        return self._step_job(t_s, track) if self._job is not None else None
+        return self._step_job(t_s, track) if self._job is not None and not busy else None
 
     def _step_job(self, t_s: float, track: SpeedTrack) -> WheelLineSpeed | None:
         """One step of the pending column's work; its measurement, carried to ``t_s``, when it ends with one."""
@@ -309,7 +333,7 @@ class WheelLine:
         """Add one column's evidence for each candidate k and channel (the filter's speed taken as true);
         k (unless configured) and the channel weights once ``k_learn_s`` of it are in."""
         cfg = self.cfg
-        f1 = np.broadcast_to(self._k_grid * speed_mps, (N_CHANNELS, self._k_grid.size))
+        f1 = self._k_grid * speed_mps  # the same frequencies on every channel
         score = line_score(W.T, f1, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi, per_row=True)  # (channels, k)
         self._k_score += np.where(np.isfinite(score), score, 0.0)
         self._k_cols += 1
@@ -338,11 +362,12 @@ class WheelLine:
         L_m, tr_m, tc_m = L[moving], tr[moving, None] - d_prior, tc[moving, None]
         k = self.k_hz_per_mps
         n_cand = self._d_grid.size
+        size = math.ceil(n_cand / math.ceil(n_cand / SEARCH_BLOCK))  # blocks of (nearly) equal size
         score = np.empty(n_cand)
-        for lo in range(0, n_cand, SEARCH_BLOCK):
+        for lo in range(0, n_cand, size):
             if lo:
                 yield
-            b = slice(lo, lo + SEARCH_BLOCK)
+            b = slice(lo, lo + size)
             v = tr_m - self._d_grid[None, b] - self._r_grid[None, b] * tc_m
             score[b] = line_score(L_m, k * v, cfg.harmonics, self._bin_hz, self._f_lo, self._f_hi)
         j, c = contrast(score)

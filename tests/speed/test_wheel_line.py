@@ -36,14 +36,15 @@ def _drive(line_amp: float, seconds: float = 140.0, seed: int = 3):
     return t, v, imu
 
 
-def _run(wl: WheelLine, t, v, imu, *, track_offset=3.0, drift_mps2=0.01, fused_error=0.5, aided_s=AIDED_S):
-    """Feed the samples; the track is the speed + an offset (+ a drift in the outage, from ``aided_s``)."""
+def _run(wl: WheelLine, t, v, imu, *, track_offset=3.0, drift_mps2=0.01, fused_error=0.5, aided_s=AIDED_S, busy_every=0):
+    """Feed the samples; the track is the speed + an offset (+ a drift in the outage, from ``aided_s``);
+    every ``busy_every``-th sample is a busy one (a GNSS fix's, 0: none)."""
     out = []
     for i in range(t.size):
         aided = t[i] < aided_s
         drift = 0.0 if aided else drift_mps2 * (t[i] - aided_s)
         track = SpeedTrack(1, v[i] + track_offset + drift, v[i] + (0.0 if aided else fused_error), aided)
-        m = wl.push(t[i], imu[i, :3], imu[i, 3:], track)
+        m = wl.push(t[i], imu[i, :3], imu[i, 3:], track, busy=busy_every > 0 and i % busy_every == 0)
         if m is not None:
             out.append((t[i], v[i], m))
     return out
@@ -150,6 +151,27 @@ def test_the_search_spread_over_samples_decides_as_the_search_at_once(monkeypatc
         assert 0.0 < ts - to <= cfg.hop_samples / RATE
         assert abs(ms.contrast - mo.contrast) < 1e-12
         assert abs(ms.speed_mps - vs) < 0.15 and abs(mo.speed_mps - vo) < 0.15
+
+
+def test_a_busy_sample_lets_the_column_wait_and_decides_the_same():
+    """A sample that already carries a GNSS fix's update (``busy``) does not also carry a step of the
+    line's work: the step waits a sample. k, the channel weights, their evidence and every decision
+    are those of the line that never waited; its measurements come at most a few samples later."""
+    t, v, imu = _drive(line_amp=0.06)
+    cfg = WheelLineConfig(enabled=True)
+    plain, waiting = WheelLine(cfg, RATE), WheelLine(cfg, RATE)
+    out_plain = _run(plain, t, v, imu)
+    out_wait = _run(waiting, t, v, imu, busy_every=7)  # fixes at ~7 Hz (not a divisor of the hop), outage too
+    assert waiting.k_hz_per_mps == plain.k_hz_per_mps and waiting.k_known
+    assert np.array_equal(waiting._k_score, plain._k_score)
+    assert np.array_equal(waiting.channel_weights, plain.channel_weights)
+    assert out_plain and dataclasses.asdict(waiting.counters) == dataclasses.asdict(plain.counters)
+    assert len(out_wait) == len(out_plain)
+    assert any(tw > tp for (tw, _, _), (tp, _, _) in zip(out_wait, out_plain))  # some did wait
+    for (tw, vw, mw), (tp, vp, mp) in zip(out_wait, out_plain):
+        assert 0.0 <= tw - tp <= 5 / RATE
+        assert mw.contrast == mp.contrast
+        assert abs(mw.speed_mps - vw) < 0.15
 
 
 def test_a_gap_or_a_navigator_restart_starts_the_segment_again():
