@@ -802,6 +802,14 @@ class ProcessingCore:
             OutFrame(t, self._id_odo, cf.encode_pseudo_odo(odo), False, "pseudo_odo"),
         ]
 
+    def silent_in_s(self, t_rx: float) -> float:
+        """Seconds from ``t_rx`` until the IMU counts as silent (``core.imu_timeout_s`` after its
+        last sample), when :meth:`tick` starts to have work; 0 once it is; inf before the first sample."""
+        c = self._c
+        if c.last_imu_rx is None or c.last_imu_t is None:
+            return math.inf
+        return max(0.0, c.last_imu_rx + self.cfg.core.imu_timeout_s - t_rx)
+
     def tick(self, t_rx: float) -> list[Output]:
         """Call periodically (and at every replayed record): while the IMU is silent for longer
         than ``core.imu_timeout_s``, speed frames go out 'not available' at the configured rate

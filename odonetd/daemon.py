@@ -6,8 +6,11 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   is recorded (if enabled), fed to the core, and the core's frames go to the CAN output at once
   (the time from bytes in to frame out is measured; above ``health.overrun_ms`` it is a counted
   timing overrun);
-- a tick every 10 ms: the core's input timeouts, the CAN output's retries and reopening, and the
-  systemd watchdog ping (``WATCHDOG=1`` at half of ``WatchdogSec``, see "Watchdog" below);
+- a tick: the core's input timeouts, the CAN output's retries and reopening, and the systemd
+  watchdog ping (``WATCHDOG=1`` at half of ``WatchdogSec``, see "Watchdog" below); every
+  ``TICK_S`` while it has work (frames queued for the bus, a silent IMU's frames), else every
+  ``IDLE_TICK_S``, and at the moment the IMU would turn silent (each IMU sample's frames poll the
+  bus themselves; a wake-up costs more than the tick's work, docs/performance.md);
 - every exception of the loop's work is counted by where it happened (``core.exceptions``,
   ``recorder.exceptions``, ``output.exceptions``, ``tick.exceptions``, ``periodic.exceptions``;
   all of them in ``loop.exceptions``), logged the first time and every 1000th, and survived: one
@@ -82,7 +85,8 @@ VERDICT_PERIOD_S = 0.5  # how often the pipeline is judged when systemd asks for
 RUNNING, NO_INPUT, FAILING = "running", "no input", "failing"
 READY_RETRY_S = 0.5  # a READY=1 that could not be sent is sent again this often ...
 READY_RETRIES = 60  # ... this many times
-TICK_S = 0.01
+TICK_S = 0.01  # the tick's period while it has work
+IDLE_TICK_S = 0.05  # ... and while it has none (the IMU streaming, nothing queued for the bus)
 
 
 class StartupError(RuntimeError):
@@ -300,7 +304,15 @@ class Daemon:
                 elif wd is not None:
                     self.health.count("watchdog.withheld")
                 next_wd = now + period
-            await asyncio.sleep(TICK_S)
+            await asyncio.sleep(self._tick_sleep_s(time.monotonic()))
+
+    def _tick_sleep_s(self, now: float) -> float:
+        """Until the next tick: ``TICK_S`` while frames wait for the bus or the IMU is silent; else
+        ``IDLE_TICK_S``, or less where the IMU turns silent sooner (its frames 'not available' then
+        start on time)."""
+        if self.output.queue:
+            return TICK_S
+        return min(IDLE_TICK_S, max(TICK_S, self.core.silent_in_s(now)))
 
     def _pipeline_verdict(self, now: float) -> str:
         """Whether the loop turned what arrived since the last verdict into work (module

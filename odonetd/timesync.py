@@ -155,7 +155,11 @@ class TimeSync:
         self._fw_last_raw: int | None = None
         self._fw_wraps = 0
         self._lat = deque(maxlen=self.cfg.latency_window)  # t_rx - t_fw_s per IMU sample
-        self._lat_min = math.inf
+        self._lat_min = math.inf  # the minimum of _lat (its lower envelope)
+        # (sample number, latency) of the samples that can still be the window's minimum, the latencies
+        # increasing: a sliding-window minimum in constant time per sample
+        self._lat_candidates: deque[tuple[int, float]] = deque()
+        self._lat_n = 0
         self._last_fw_s = -math.inf
         self._last_rx = -math.inf
         self._pvt: deque[tuple[float, float]] = deque(maxlen=8)  # (gps_s, t_rx)
@@ -230,6 +234,7 @@ class TimeSync:
     def _firmware_reset(self, fw_s: float, d_rx: float, why: str) -> None:
         self.counters["fw_resets"] += 1
         self._lat.clear()
+        self._lat_candidates.clear()
         self._lat_min = math.inf
         self._pairs.clear()
         self._outliers.clear()
@@ -242,12 +247,17 @@ class TimeSync:
                     f"in {d_rx:.3f} s of receive time: {why} ({old} -> {self.state})")
 
     def _note_latency(self, fw_s: float, t_rx: float) -> None:
+        """Add a sample's receive latency; ``_lat_min`` is the minimum over the last ``latency_window``."""
         lat = t_rx - fw_s
         self._lat.append(lat)
-        if lat < self._lat_min:
-            self._lat_min = lat
-        elif len(self._lat) == self._lat.maxlen and len(self._lat) % 50 == 0:
-            self._lat_min = min(self._lat)
+        self._lat_n += 1
+        cand = self._lat_candidates
+        while cand and cand[-1][1] >= lat:  # never the minimum again while this one is in the window
+            cand.pop()
+        cand.append((self._lat_n, lat))
+        if cand[0][0] <= self._lat_n - self._lat.maxlen:  # left the window
+            cand.popleft()
+        self._lat_min = cand[0][1]
 
     # -- the receiver ---------------------------------------------------------------------------
     def on_gnss_time(self, gps_s: float, t_rx: float) -> bool:

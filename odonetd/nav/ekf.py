@@ -304,7 +304,7 @@ class Ekf:
         self.P = P
         d = P.diagonal()
         repaired = False
-        if not np.isfinite(d).all():
+        if not math.isfinite(float(d.sum())):  # a NaN or an infinite variance (or ones summing past 1e308)
             raise FloatingPointError("Ekf: covariance has non-finite elements")
         if d.min() < self.min_variance:
             P.flat[self._diag] = np.maximum(d, self.min_variance)

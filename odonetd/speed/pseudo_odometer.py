@@ -67,7 +67,7 @@ class PseudoOdometer:
         """Add one compensated sample (rad/s, m/s^2, vehicle FRD); the output once the window is full."""
         c = self.counters
         c.samples += 1
-        if not (math.isfinite(t_s) and np.isfinite(omega_v).all() and np.isfinite(f_v).all()):
+        if not (math.isfinite(t_s) and all(map(math.isfinite, (*omega_v, *f_v)))):
             c.bad_samples += 1
             self.window.reset()
             return None

@@ -213,6 +213,24 @@ def test_five_second_gap_is_bridged_counted_and_flagged(tiny_model, records):
     assert core.health.get("out.speed_not_available") >= 200
 
 
+def test_silent_in_s_says_when_the_tick_starts_to_have_work(tiny_model, records):
+    """The daemon's tick sleeps until the IMU could turn silent (``Daemon._tick_sleep_s``): the core
+    says when that is, and its tick makes nothing before and the 'not available' frames from then on."""
+    cfg = demo_cfg(tiny_model)
+    fresh = ProcessingCore(cfg, load_model(cfg))
+    assert fresh.silent_in_s(1000.0) == math.inf and fresh.tick(1000.0) == []  # no IMU sample yet
+    head = [r for r in records if r.t_rx < 1010.0]
+    core, _ = run(cfg, head)
+    last = max(r.t_rx for i, r in enumerate(head) if r.source == "imu" and isinstance(decode_frame(r.data), ImuSample))
+    timeout = cfg.core.imu_timeout_s
+    assert core.silent_in_s(last) == pytest.approx(timeout)
+    assert core.silent_in_s(last + 0.5 * timeout) == pytest.approx(0.5 * timeout)
+    assert core.tick(last + timeout - 1e-3) == []
+    assert core.silent_in_s(last + timeout + 1e-3) == 0.0
+    frames = core.tick(last + timeout + 0.05)
+    assert frames and all(not cf.decode_speed(f.data).valid for f in frames if f.name == "speed")
+
+
 def test_firmware_reboot_restarts_the_filter_and_flags_degraded(tiny_model, records):
     """The IMU board reboots at t = 30 s: its clock and sequence counter restart from 0 and it
     announces a new boot_id."""

@@ -316,3 +316,19 @@ def test_a_lasting_backwards_step_with_the_sequence_going_on_is_confirmed_then_f
     assert ts.counters["fw_resets"] == 1 and ts.counters["fw_time_backwards"] == 4
     assert sum(m is None for _, m, _ in out) == 4
     assert ts.state == SYNCED
+
+
+@pytest.mark.parametrize("window", [250, 37])
+def test_the_latency_envelope_is_the_minimum_of_the_last_window_samples(window):
+    """``rx_latency_s``: the last sample's receive latency above the minimum over the last
+    ``latency_window`` samples, also once the smallest ones have left the window (a window that is
+    not a multiple of 50 included)."""
+    ts = TimeSync(TimeSyncConfig(latency_window=window))
+    rng = random.Random(7)
+    seen: list[float] = []  # t_rx - firmware time of each sample, as the sync computes it
+    for k in range(3 * window + 11):
+        lat = 0.002 + 0.004 * rng.random() + (0.01 if (k // 40) % 2 else 0.0)  # calm and loaded stretches
+        fw_us, t_rx = 1_000_000 + k * 20_000, 5000.0 + k * 0.02 + lat
+        ts.on_imu(fw_us, t_rx)
+        seen.append(t_rx - fw_us * 1e-6)
+        assert ts.rx_latency_s(t_rx) == seen[-1] - min(seen[-window:]), k

@@ -65,7 +65,7 @@ class Gating:
         if streak is None or len(streak) != len(y):
             streak = self._streaks[kind] = np.zeros(len(y), dtype=int)
         # components rejected soft_after times in a row may be soft-used (None: none of them)
-        soft = streak >= self._soft_after if self._soft_after > 0 and streak.max() >= self._soft_after else None
+        soft = streak >= self._soft_after if self._soft_after > 0 and max(streak.tolist()) >= self._soft_after else None
         inflate = kind in self._inflate_kinds
         if kind in self._inflate_at_once:  # validated before it came: a rejection says the filter is off
             soft, inflate = np.ones(len(y), dtype=bool), True
@@ -82,7 +82,7 @@ class Gating:
                 soft = soft & ~rows  # the inflated components now fit the gate with their own variance
                 soft = soft if soft.any() else None
         dx, nis, acc = self._ekf.update(y, H, r, gate, held, soft)
-        n_acc = int(acc.sum())
+        n_acc = int(np.count_nonzero(acc))
         self._last_dx = dx
         self._last_nis = nis
         if soft is not None:
