@@ -4,12 +4,17 @@
     python tools/bench_profile.py                  # stage table (wall time, no profiler overhead)
     python tools/bench_profile.py --cprofile 25    # the cProfile top 25 by own time instead
     python tools/bench_profile.py --cprofile 40 --slowest 97 --sort cumtime   # only the samples above the p97
+    python tools/bench_profile.py --classes        # thread CPU per kind of sample, and which make the p99
 
 The replay is that of ``tools/bench.py`` (the demo drive's recording through
 ``ProcessingCore.feed``). Stages are timed by wrapping the functions that implement them with
 ``time.perf_counter`` (inclusive times; nested stages are subtracted from their parent, so the
 rows add up to the total). A stage whose function does not exist in the tree being measured is
 left out. Figures are microseconds per IMU sample (total over the replay / IMU samples).
+
+``--classes``: the IMU samples sorted by the heavy work each carried (a GNSS update, a wheel-line
+spectrum, k evidence or search block, the 1 Hz status frames; "plain" none of it), their thread CPU
+per class and which classes make the slowest 1 % (the p99).
 
 ``--slowest P``: what the slowest samples (those that make the p99) do. A first replay times every
 IMU sample's ``feed`` (thread CPU); a second one, a fresh core on the same records (the replay is
@@ -153,12 +158,73 @@ def slowest_records(records, onnx: Path, card: Path, percentile: float) -> set[i
     return only
 
 
+# (tag, module, attribute path): a sample that called it carried that work
+HEAVY = (
+    ("gnss", "odonetd.nav.navigator", "Navigator._gnss"),
+    ("status", "odonetd.core", "ProcessingCore._status_frames"),
+    ("spectrum", "odonetd.speed.wheel_line", "whitened_log_power"),
+    ("k evidence", "odonetd.speed.wheel_line", "WheelLine._learn_k"),
+    ("search block", "odonetd.speed.wheel_line", "line_score"),  # outside the k evidence
+)
+
+
+def sample_classes(records, onnx: Path, card: Path) -> list[tuple[str, float]]:
+    """(class, thread CPU us) of every IMU sample record: the class names the heavy work of
+    :data:`HEAVY` its ``feed`` call did ("plain": none), joined by "+"."""
+    tags: set[str] = set()
+    inside_k = []
+
+    def tagged(tag: str, fn):
+        def call(*a, **kw):
+            if tag == "k evidence":
+                inside_k.append(True)
+            elif tag == "search block" and inside_k:
+                return fn(*a, **kw)
+            tags.add(tag)
+            try:
+                return fn(*a, **kw)
+            finally:
+                if tag == "k evidence":
+                    inside_k.pop()
+        return call
+
+    for tag, modname, path in HEAVY:
+        mod, owner, attr = _resolve(modname, path)
+        if owner is not None and getattr(owner, attr, None) is not None:
+            setattr(owner, attr, tagged(tag, getattr(owner, attr)))
+    out: list[tuple[str, float]] = []
+
+    def timed(i, r, feed) -> None:
+        tags.clear()
+        a = time.thread_time()
+        feed(r.source, r.payload, r.t_rx)
+        if is_imu_sample(r):
+            out.append(("+".join(sorted(tags)) or "plain", (time.thread_time() - a) * 1e6))
+
+    replay(records, new_core(onnx, card), timed)
+    return out
+
+
+def print_classes(classes: list[tuple[str, float]]) -> None:
+    cost = np.array([c for _, c in classes])
+    names = np.array([n for n, _ in classes])
+    p99 = float(np.percentile(cost, 99))
+    print(f"{cost.size} IMU samples, thread CPU p50 {np.percentile(cost, 50):.0f} p99 {p99:.0f} max {cost.max():.0f} "
+          f"mean {cost.mean():.0f} us")
+    print(f"  {'class':32s} {'samples':>7s} {'p50':>6s} {'p99':>6s} {'max':>6s} {'above the p99':>13s}")
+    for name in sorted(set(names), key=lambda n: -np.count_nonzero(names == n)):
+        c = cost[names == name]
+        print(f"  {name:32s} {c.size:7d} {np.percentile(c, 50):6.0f} {np.percentile(c, 99):6.0f} {c.max():6.0f} "
+              f"{np.count_nonzero(c > p99):13d}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cprofile", type=int, default=0, metavar="N", help="the cProfile top N (by --sort) instead of the stage table")
     ap.add_argument("--slowest", type=float, default=0.0, metavar="P",
                     help="with --cprofile: profile only the samples above the P-th percentile (e.g. 97)")
     ap.add_argument("--sort", default="tottime", choices=("tottime", "cumtime"), help="cProfile order")
+    ap.add_argument("--classes", action="store_true", help="thread CPU per kind of IMU sample instead of the stage table")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--cpu", action="store_true", help="this thread's CPU time instead of wall time (a loaded machine)")
     args = ap.parse_args(argv)
@@ -171,6 +237,9 @@ def main(argv: list[str] | None = None) -> int:
     onnx, card = REPO / "models" / "odonet.onnx", REPO / "models" / "odonet.json"
     _, rec = ensure_demo_drive()
     records = list(read_recording(rec))
+    if args.classes:
+        print_classes(sample_classes(records, onnx, card))
+        return 0
     if args.cprofile:
         only = slowest_records(records, onnx, card, args.slowest) if args.slowest else None
         pr = cProfile.Profile()
