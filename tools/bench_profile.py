@@ -224,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slowest", type=float, default=0.0, metavar="P",
                     help="with --cprofile: profile only the samples above the P-th percentile (e.g. 97)")
     ap.add_argument("--sort", default="tottime", choices=("tottime", "cumtime"), help="cProfile order")
-    ap.add_argument("--classes", action="store_true", help="thread CPU per kind of IMU sample instead of the stage table")
+    ap.add_argument("--classes", action="store_true",
+                    help="thread CPU per kind of IMU sample (and which kinds make the p99) instead of the stage table")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--cpu", action="store_true", help="this thread's CPU time instead of wall time (a loaded machine)")
     args = ap.parse_args(argv)

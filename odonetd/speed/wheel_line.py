@@ -45,10 +45,10 @@ offset within ``confirm_mps`` of this one.
 
 The work of a column is spread over the samples that follow it, so that no one sample carries it
 all: the spectrum on the column's own sample, the k evidence on the next, then the segment's search
-in blocks of at most ``SEARCH_BLOCK`` candidates, one block per sample (all of it done before the next
-column); a sample that already carries a GNSS update does no step (``push``'s ``busy``). The values are those of doing it at once; a measurement comes out on the sample that ends
-the search, carried to that sample along the track with the drift found
-(``track(t) - v(t) = d + r (t - t_column)``).
+in blocks of at most ``SEARCH_BLOCK`` candidates, one block per sample (all of it done before the
+next column); a sample that already carries a GNSS update does no step (``push``'s ``busy``). The
+values are those of doing it at once; a measurement comes out on the sample that ends the search,
+carried to that sample along the track with the drift found (``track(t) - v(t) = d + r (t - t_column)``).
 """
 
 from __future__ import annotations
