@@ -138,76 +138,62 @@ def replay(records, core, around=None) -> tuple[float, int]:
     return CLOCK() - t0, n_imu
 
 
-def slowest_records(records, onnx: Path, card: Path, percentile: float) -> set[int]:
-    """Indices of the IMU sample records whose ``feed`` took more thread CPU than the
-    ``percentile``-th percentile of all of them (printed with the p50 and p99)."""
-    cost: dict[int, float] = {}
-
-    def timed(i, r, feed) -> None:
-        a = time.thread_time()
-        feed(r.source, r.payload, r.t_rx)
-        if is_imu_sample(r):
-            cost[i] = (time.thread_time() - a) * 1e6
-
-    replay(records, new_core(onnx, card), timed)
-    v = np.array(list(cost.values()))
-    thr = float(np.percentile(v, percentile))
-    only = {i for i, x in cost.items() if x >= thr}
-    print(f"{v.size} IMU samples, thread CPU p50 {np.percentile(v, 50):.0f} p99 {np.percentile(v, 99):.0f} us; "
-          f"profiling the {len(only)} at or above the p{percentile:g} ({thr:.0f} us)")
-    return only
-
-
-# (tag, module, attribute path): a sample that called it carried that work
+# (tag, module, attribute path, when): a sample whose feed called it (with arguments for which
+# ``when(kwargs)`` holds) carried that work
 HEAVY = (
-    ("gnss", "odonetd.nav.navigator", "Navigator._gnss"),
-    ("status", "odonetd.core", "ProcessingCore._status_frames"),
-    ("spectrum", "odonetd.speed.wheel_line", "whitened_log_power"),
-    ("k evidence", "odonetd.speed.wheel_line", "WheelLine._learn_k"),
-    ("search block", "odonetd.speed.wheel_line", "line_score"),  # outside the k evidence
+    ("gnss", "odonetd.nav.navigator", "Navigator._gnss", None),
+    ("status", "odonetd.core", "ProcessingCore._status_frames", None),
+    ("spectrum", "odonetd.speed.wheel_line", "whitened_log_power", None),
+    ("k evidence", "odonetd.speed.wheel_line", "WheelLine._learn_k", None),
+    ("search block", "odonetd.speed.wheel_line", "line_score", lambda kw: not kw.get("per_row")),  # not the k evidence's
 )
 
 
-def sample_classes(records, onnx: Path, card: Path) -> list[tuple[str, float]]:
-    """(class, thread CPU us) of every IMU sample record: the class names the heavy work of
-    :data:`HEAVY` its ``feed`` call did ("plain": none), joined by "+"."""
+def sample_costs(records, onnx: Path, card: Path, classes: bool = False) -> list[tuple[int, str, float]]:
+    """(record index, class, thread CPU us) of every IMU sample's ``feed`` in a fresh core's replay.
+    With ``classes`` the class names the heavy work of :data:`HEAVY` the call did, joined by "+"
+    ("plain": none of it); else it is empty."""
     tags: set[str] = set()
-    inside_k = []
 
-    def tagged(tag: str, fn):
+    def tagged(tag: str, when, fn):
         def call(*a, **kw):
-            if tag == "k evidence":
-                inside_k.append(True)
-            elif tag == "search block" and inside_k:
-                return fn(*a, **kw)
-            tags.add(tag)
-            try:
-                return fn(*a, **kw)
-            finally:
-                if tag == "k evidence":
-                    inside_k.pop()
+            if when is None or when(kw):
+                tags.add(tag)
+            return fn(*a, **kw)
         return call
 
-    for tag, modname, path in HEAVY:
+    for tag, modname, path, when in HEAVY if classes else ():
         mod, owner, attr = _resolve(modname, path)
         if owner is not None and getattr(owner, attr, None) is not None:
-            setattr(owner, attr, tagged(tag, getattr(owner, attr)))
-    out: list[tuple[str, float]] = []
+            setattr(owner, attr, tagged(tag, when, getattr(owner, attr)))
+    out: list[tuple[int, str, float]] = []
 
     def timed(i, r, feed) -> None:
         tags.clear()
         a = time.thread_time()
         feed(r.source, r.payload, r.t_rx)
         if is_imu_sample(r):
-            out.append(("+".join(sorted(tags)) or "plain", (time.thread_time() - a) * 1e6))
+            out.append((i, "+".join(sorted(tags)) or ("plain" if classes else ""), (time.thread_time() - a) * 1e6))
 
     replay(records, new_core(onnx, card), timed)
     return out
 
 
-def print_classes(classes: list[tuple[str, float]]) -> None:
-    cost = np.array([c for _, c in classes])
-    names = np.array([n for n, _ in classes])
+def slowest_records(records, onnx: Path, card: Path, percentile: float) -> set[int]:
+    """Indices of the IMU sample records whose ``feed`` took more thread CPU than the
+    ``percentile``-th percentile of all of them (printed with the p50 and p99)."""
+    costs = sample_costs(records, onnx, card)
+    v = np.array([c for _, _, c in costs])
+    thr = float(np.percentile(v, percentile))
+    only = {i for i, _, c in costs if c >= thr}
+    print(f"{v.size} IMU samples, thread CPU p50 {np.percentile(v, 50):.0f} p99 {np.percentile(v, 99):.0f} us; "
+          f"profiling the {len(only)} at or above the p{percentile:g} ({thr:.0f} us)")
+    return only
+
+
+def print_classes(costs: list[tuple[int, str, float]]) -> None:
+    cost = np.array([c for _, _, c in costs])
+    names = np.array([n for _, n, _ in costs])
     p99 = float(np.percentile(cost, 99))
     print(f"{cost.size} IMU samples, thread CPU p50 {np.percentile(cost, 50):.0f} p99 {p99:.0f} max {cost.max():.0f} "
           f"mean {cost.mean():.0f} us")
@@ -239,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     _, rec = ensure_demo_drive()
     records = list(read_recording(rec))
     if args.classes:
-        print_classes(sample_classes(records, onnx, card))
+        print_classes(sample_costs(records, onnx, card, classes=True))
         return 0
     if args.cprofile:
         only = slowest_records(records, onnx, card, args.slowest) if args.slowest else None
