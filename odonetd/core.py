@@ -289,6 +289,9 @@ class ProcessingCore:
         self._esf_sched = _Schedule(1.0 / esf.rate_hz) if esf.enabled else None
         self._alive = {k: cf.AliveCounter() for k in ("speed", "status", "odo")}
         self._last_pseudo: PseudoOdoOutput | None = None
+        # before the filter runs, the network's last speed goes on the bus while it is at most this old
+        # (its period, speed.network_stride samples, and a half; at least 0.1 s)
+        self._pseudo_fresh_s = max(0.1, 1.5 * cfg.speed.network_stride / cfg.speed.model.sample_rate_hz)
         self._mount_known = (saved is not None and saved.mounting_status != "none") or cfg.nav.mounting.status != "none"
         self._fusion_can = cf.FusionMode.INITIALISING
         self._epoch = 0
@@ -556,7 +559,8 @@ class ProcessingCore:
                 self._last_pseudo = pseudo
                 if self.nav_running and self.nav.state is not None:
                     if not self._wheel_line_live(t):
-                        self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo")
+                        self.nav.add_speed(pseudo.measurement_t_s, pseudo.measurement_mps, pseudo.sigma_mps, "pseudo",
+                                           self.pseudo.stride)  # fmt: skip
                     if self.nav.forward_axis_known and not self.nav.network_refused:
                         self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity, "pseudo")
         return self._outputs(t, tstate, pseudo)
@@ -648,7 +652,7 @@ class ProcessingCore:
                 counter=counter,
             )
         po = self._last_pseudo
-        if cfg.output_before_nav and self._mount_known and po is not None and t - po.t_s < 0.1:
+        if cfg.output_before_nav and self._mount_known and po is not None and t - po.t_s < self._pseudo_fresh_s:
             return cf.SpeedFrame(
                 speed_mps=_clamp(po.speed_filtered_mps, 327.0),
                 speed_sd_mps=po.sigma_mps,

@@ -428,7 +428,13 @@ class InitConfig:
 @dataclass(frozen=True)
 class CovarianceConfig:
     min_variance: float = param(1e-14, lo=0.0, hi=1.0, doc="floor on every diagonal element of P")
-    pd_check_every: int = param(50, lo=1, hi=100000, doc="check P positive definite (Cholesky) every this many steps")
+    pd_check_every: int = param(50, lo=1, hi=100000, doc="check P positive definite (Cholesky) every this many propagations")
+    propagate_interval_s: float = param(
+        0.1, lo=0.0, hi=1.0, unit="s",
+        doc="the covariance is propagated over at most this long at once, and before any measurement uses it; "
+        "the strapdown integrates every sample (PX4 EKF2 predicts the covariance on down-sampled IMU data). "
+        "0: every sample",
+    )
 
 
 @dataclass(frozen=True)

@@ -162,38 +162,99 @@ def _inv_small(S: Array) -> Array:
 class Ekf:
     """Covariance bookkeeping of the error-state filter (the nominal state lives in the navigator).
 
-    ``predict`` uses ``Phi = I + F dt`` and ``Q = diag(q) dt`` (the white-noise densities in ``q``
-    are isotropic per 3-block, so ``G Qc G^T = Qc``). ``update`` gates each component by its
-    normalised innovation squared and applies the rest in Joseph form.
+    The covariance is propagated lazily, as PX4 EKF2 predicts it on down-sampled IMU data: the
+    strapdown integrates every sample, :meth:`predict` only accumulates the interval (its specific
+    force averaged) until ``lazy_s`` seconds are pending or something reads :attr:`P` (an update,
+    a reset), and then propagates it in one step with ``Phi = I + F T + (F T)^2 / 2`` (the series
+    of ``exp(F T)`` to second order: over 0.1 s the velocity's coupling of attitude into position
+    counts) and ``Q = diag(q) T`` (the white-noise densities in ``q`` are isotropic per 3-block, so
+    ``G Qc G^T = Qc``). A change of ``q`` (compared by identity: the navigator's are cached per
+    situation) propagates what is pending with the old one. ``lazy_s`` 0 propagates every call. Each propagation is
+    followed by :meth:`condition`, with the positive-definite check every ``pd_check_every``-th.
+    ``update`` gates each component by its normalised innovation squared and applies the rest in
+    Joseph form.
     """
 
-    def __init__(self, P0: Array, q_density: Array, tau_g_s: float, tau_a_s: float, min_variance: float = 1e-14):
+    def __init__(self, P0: Array, q_density: Array, tau_g_s: float, tau_a_s: float, min_variance: float = 1e-14,
+                 lazy_s: float = 0.0, pd_check_every: int = 50):  # fmt: skip
         P0 = np.array(P0, dtype=float)
         if P0.shape != (N, N):
             raise ValueError(f"Ekf: P0 has shape {P0.shape}, expected ({N}, {N})")
-        self.P = 0.5 * (P0 + P0.T)
+        self._P = 0.5 * (P0 + P0.T)
         self.q_density = np.array(q_density, dtype=float)
         self.tau_g_s = float(tau_g_s)
         self.tau_a_s = float(tau_a_s)
         self.min_variance = float(min_variance)
+        self.lazy_s = float(lazy_s)
+        self.pd_check_every = int(pd_check_every)
         self._F = np.zeros((N, N))
         self._Phi = np.zeros((N, N))
         self._I = np.eye(N)
         self._diag = np.arange(N) * (N + 1)
         self.repairs = 0
+        self.propagations = 0
+        # the interval not yet propagated: its length, sum of f_b dt, the latest nominal state, q
+        self._pend_dt = 0.0
+        self._pend_fdt = [0.0, 0.0, 0.0]
+        self._pend_args: tuple | None = None
+
+    @property
+    def P(self) -> Array:
+        """The covariance at the nominal state's time (what is pending is propagated first)."""
+        if self._pend_args is not None:
+            self._propagate()
+        return self._P
+
+    @P.setter
+    def P(self, value: Array) -> None:
+        self._P = value
+
+    @property
+    def P_lagged(self) -> Array:
+        """The covariance as last propagated or updated, at most ``lazy_s`` behind the nominal
+        state, without propagating: the solution's standard deviations read it, so that reading
+        them never changes when the filter propagates (the daemon and the evaluation, which read
+        the solution at different rates, compute the same)."""
+        return self._P
 
     def predict(self, lat: float, h: float, v_n, C_bn: Array, f_b, dt: float, q_density: Array | None = None) -> None:
-        """Propagate P over ``dt`` seconds; ``q_density`` (N,) replaces the default noise densities."""
+        """Propagate P over ``dt`` seconds (lazily, see the class docstring); ``q_density`` (N,)
+        replaces the default noise densities."""
         if dt <= 0.0:
             return
+        q = self.q_density if q_density is None else q_density
+        pend = self._pend_args
+        if pend is not None and pend[4] is not q:  # the noise changed: what is pending goes with the old one
+            self._propagate()
+        fdt = self._pend_fdt
+        fdt[0] += float(f_b[0]) * dt
+        fdt[1] += float(f_b[1]) * dt
+        fdt[2] += float(f_b[2]) * dt
+        self._pend_dt += dt
+        self._pend_args = (lat, h, v_n, C_bn, q)
+        if self._pend_dt >= self.lazy_s - 1e-9:
+            self._propagate()
+
+    def _propagate(self) -> None:
+        lat, h, v_n, C_bn, q = self._pend_args
+        T = self._pend_dt
+        fdt = self._pend_fdt
+        f_b = (fdt[0] / T, fdt[1] / T, fdt[2] / T)
+        self._pend_args = None
+        self._pend_dt = 0.0
+        self._pend_fdt = [0.0, 0.0, 0.0]
         F = dynamics_matrix(lat, h, v_n, C_bn, f_b, self.tau_g_s, self.tau_a_s, out=self._F)
+        FT = F * T
         Phi = self._Phi
-        np.multiply(F, dt, out=Phi)
-        Phi.flat[self._diag] += 1.0  # Phi = I + F dt
-        q = (self.q_density if q_density is None else q_density) * dt
-        P = Phi @ self.P @ Phi.T
-        P.flat[self._diag] += q
-        self.P = P
+        np.matmul(FT, FT, out=Phi)
+        Phi *= 0.5
+        Phi += FT
+        Phi.flat[self._diag] += 1.0  # Phi = I + F T + (F T)^2 / 2
+        P = Phi @ self._P @ Phi.T
+        P.flat[self._diag] += q * T
+        self._P = P
+        self.propagations += 1
+        self.condition(self.propagations % self.pd_check_every == 0)
 
     def add_noise(self, var: Array) -> None:
         self.P.flat[self._diag] += var
@@ -216,6 +277,7 @@ class Ekf:
         gate: float,
         held: Array | None = None,
         soft: Array | None = None,
+        r_gate: Array | None = None,
     ) -> tuple[Array | None, Array, Array]:
         """Gated Joseph-form update with innovation ``y = h(x_hat) - z`` and Jacobian ``H = dh/d(dx)``.
 
@@ -223,16 +285,18 @@ class Ekf:
         exceeds ``gate`` is left out. ``held`` (bool, N) marks states held (Schmidt "consider"
         states): their gain is zero, their uncertainty still enters S, and the Joseph form keeps P
         right for that suboptimal gain. ``soft`` (bool, m) marks components that, if over the gate,
-        are used anyway with ``r`` inflated so that their NIS equals the gate.
+        are used anyway with ``r`` inflated so that their NIS equals the gate. ``r_gate``, if given,
+        are the variances the NIS is computed with instead of ``r`` (the gate judges one measurement
+        by its own error; ``r`` may weigh it as several, :meth:`Navigator.add_speed`).
         Returns ``(dx or None, nis, accepted)``; ``accepted`` is False for soft-used components.
         """
         if len(y) == 1:
-            return self._update_scalar(float(y[0]), H[0], float(r[0]), gate, held, soft is not None and bool(soft[0]))
+            return self._update_scalar(float(y[0]), H[0], float(r[0]), gate, held, soft is not None and bool(soft[0]),
+                                       float(r[0] if r_gate is None else r_gate[0]))  # fmt: skip
         P = self.P
         PHt = P @ H.T
         hph = (H * PHt.T).sum(axis=1)
-        s_diag = hph + r
-        nis = y * y / s_diag
+        nis = y * y / (hph + (r if r_gate is None else r_gate))
         accepted = nis <= gate
         if soft is not None and soft.any():
             inflate = soft & ~accepted
@@ -246,15 +310,15 @@ class Ekf:
         return self._apply(y, H, r, PHt, accepted, held), nis, accepted
 
     def _update_scalar(
-        self, y: float, h: Array, r: float, gate: float, held: Array | None, soft: bool
+        self, y: float, h: Array, r: float, gate: float, held: Array | None, soft: bool, r_gate: float
     ) -> tuple[Array | None, Array, Array]:
-        """:meth:`update` for one component (the per-sample speed measurements): the same algebra
-        on vectors, ``u = P h``, ``s = h u + r``, ``k = u / s``, and P + X + X^T with
-        ``X = (s k / 2 - u) k^T`` (see :meth:`_apply`)."""
+        """:meth:`update` for one component (the speed measurements): the same algebra on vectors,
+        ``u = P h``, ``s = h u + r``, ``k = u / s``, and P + X + X^T with ``X = (s k / 2 - u) k^T``
+        (see :meth:`_apply`)."""
         u = self.P @ h
         hph = float(h @ u)
         s = hph + r
-        nis = y * y / s
+        nis = y * y / (hph + r_gate)
         accepted = nis <= gate
         if not accepted:
             if not soft:

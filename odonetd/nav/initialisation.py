@@ -212,7 +212,9 @@ class Initialisation:
         P0[ekf.ODO_OFFSET] = self._odo_sd0[1] ** 2
         P0[ekf.MOUNT] = np.asarray(self._mount_init_sd()) ** 2
         imu = self.cfg.imu
-        self._ekf = Ekf(np.diag(P0), self._q, imu.gyro_bias_tau_s, imu.accel_bias_tau_s, self.cfg.covariance.min_variance)
+        cov = self.cfg.covariance
+        self._ekf = Ekf(np.diag(P0), self._q, imu.gyro_bias_tau_s, imu.accel_bias_tau_s, cov.min_variance,
+                        cov.propagate_interval_s, cov.pd_check_every)  # fmt: skip
         self._mode = mode
         self._imu_prev = sample
         self._inc_prev = Increment.zero()

@@ -156,11 +156,15 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             return
         self._push(fix.t_s, "gnss", fix)
 
-    def add_speed(self, t_s: float, speed_mps: float, sigma_mps: float | None, source: SpeedSource) -> None:
+    def add_speed(self, t_s: float, speed_mps: float, sigma_mps: float | None, source: SpeedSource,
+                  samples: int = 1) -> None:  # fmt: skip
         """A forward speed of the wheel point: the learned ``"pseudo"`` odometer, a real ``"wheel"`` one,
         or the ``"wheel_line"`` (:mod:`odonetd.speed.wheel_line`; applied as a wheel odometer).
 
         ``sigma_mps`` None takes the configured default for the source (required for wheel_line).
+        ``samples``: the IMU samples the speed stands for (the network's ``speed.network_stride``):
+        it is applied as that many measurements of the same value, each with ``sigma_mps``
+        (variance ``sigma^2 / samples``), and gated as one.
         """
         if source not in ("pseudo", "wheel", "wheel_line"):
             raise ValueError(f"add_speed: source {source!r} is not 'pseudo', 'wheel' or 'wheel_line'")
@@ -171,7 +175,9 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         if not (math.isfinite(t_s) and math.isfinite(speed_mps) and math.isfinite(sigma_mps) and sigma_mps > 0):
             self._health.count("speed_bad")
             return
-        self._push(float(t_s), "speed", (float(speed_mps), float(sigma_mps), source))
+        if not (isinstance(samples, int) and samples >= 1):
+            raise ValueError(f"add_speed: samples {samples!r} is not an integer >= 1")
+        self._push(float(t_s), "speed", (float(speed_mps), float(sigma_mps), source, samples))
 
     def set_stationary(self, t_s: float, stationary: bool, source: StandstillSource = "detector") -> None:
         """From a zero-velocity detector: ZUPT and ZARU are applied while stationary. ``source``
@@ -237,7 +243,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
 
     @property
     def covariance(self) -> Array | None:
-        return None if self._ekf is None else self._ekf.P.copy()
+        return None if self._ekf is None else self._ekf.P_lagged.copy()
 
     @property
     def state(self) -> NavState | None:
@@ -249,7 +255,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         st = self._state
         if st is None:
             return None
-        P = self._ekf.P
+        P = self._ekf.P_lagged
         C_bn = self._C_bn
         sd = np.sqrt(np.maximum(P.diagonal(), 0.0))
         offset, outage_err = self._learned_offset(sd)
@@ -309,7 +315,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         """The forward speed of the wheel point and its std (the ground speed while the forward axis
         is searched)."""
         st = self._state
-        P = self._ekf.P
+        P = self._ekf.P_lagged
         if self._search is not None:  # forward axis not known yet: the ground speed, taken as forward
             return float(np.linalg.norm(st.v_n)), float(np.sqrt(max(np.trace(P[ekf.VEL, ekf.VEL]), 0.0)))
         speed, h0 = updates.wheel_forward_speed(st.v_n, self._C_bn, self._C_bv, self._omega_corr, self._lever_wheel)
@@ -342,7 +348,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
                 tuple(dcm_to_euler(self._C_bv).tolist()), self._mount_src_status, tuple(sd_m),
                 self._odo_scale, self._odo_sd0[0], self._odo_offset, self._odo_sd0[1],
             )  # fmt: skip
-        sd = np.sqrt(np.maximum(np.diag(self._ekf.P), 0.0))
+        sd = np.sqrt(np.maximum(np.diag(self._ekf.P_lagged), 0.0))
         offset, _ = self._learned_offset(sd)
         return PersistedNavState(
             gyro_bias_rad_s=tuple(self._state.b_g.tolist()),
@@ -362,7 +368,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
 
     def _forward_speed(self, v_n: Array, C_bn: Array) -> float:
         """v_n along the vehicle's forward axis (C_bn C_bv^T e_x)."""
-        return float((C_bn @ self._C_bv[0]) @ v_n)
+        return _along_axis(v_n.tolist(), C_bn.tolist(), self._C_bv[0].tolist())
 
     def _push(self, t_s: float, kind: str, payload: Any) -> None:
         self._seq += 1
@@ -432,7 +438,6 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         self._imu_prev = to
         self._C_bn = C_bn_new
         self._steps += 1
-        self._ekf.condition(self._steps % self.cfg.covariance.pd_check_every == 0)
 
     def _bridge_gap(self, sample: ImuSample) -> None:
         """A gap too long to integrate: hold the solution, grow the covariance by what the vehicle may
@@ -465,11 +470,11 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             self.fixes_applied += 1
             self._gnss(payload)
         elif kind == "speed":
-            speed, sigma, source = payload
+            speed, sigma, source, samples = payload
             if self._state.t_s - t_e > self.cfg.odometer.max_age_s:
                 self._health.count("speed_too_late")
                 return
-            self._speed(speed, sigma, source)
+            self._speed(speed, sigma, source, samples)
         elif kind == "stationary":
             self._set_stationary_flag(*payload)
 
@@ -493,7 +498,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
             if self._search is not None:
                 self._search_at_gnss_loss()
         if self._steps % 50 == 0 and "mounting_fine" not in self._milestones and self._search is None:
-            if self._mounting_status(np.sqrt(np.maximum(np.diag(self._ekf.P), 0.0))) == "fine":
+            if self._mounting_status(np.sqrt(np.maximum(np.diag(self._ekf.P_lagged), 0.0))) == "fine":
                 self._milestone("mounting_fine")
 
     def _feedback(self, dx: Array) -> None:

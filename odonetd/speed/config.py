@@ -119,10 +119,19 @@ class SpeedConfig:
     kalman_imu_bias_psd: float = param(
         0.001, lo=1e-8, hi=10.0, unit="m^2/s^5", doc="kalman_imu: random walk of (road slope * g + accel bias)"
     )
+    network_stride: int = param(
+        5, lo=1, hi=50, unit="samples",
+        doc="the network runs on every this-many-th sample once its window is full (1: every sample); the "
+        "post-filter still steps on every sample with the IMU. What the network feeds moves slowly (the "
+        "post-filter, the navigator's calibration; paper sec. III.C low-passes at 0.1 Hz), so at 10 Hz it costs "
+        "a fifth and carries the same. The variances of its speeds (kalman_meas_sd_mps, pseudo_odo_sd_mps, given "
+        "for one speed per sample) are divided by the stride: one speed stands for the stride's samples",
+    )
     zero_velocity_mps: float = param(0.1, lo=0.0, hi=5.0, unit="m/s", doc="speed below this means standstill")
     pseudo_odo_sd_mps: float = param(
         2.0, lo=0.01, hi=100.0, unit="m/s",
-        doc="std of one pseudo-odometer measurement (the network's filtered speed, 50 Hz, taken as white noise). "
+        doc="std of one pseudo-odometer measurement (the network's filtered speed, one per 50 Hz sample, taken as "
+        "white noise; divided by sqrt(network_stride) for one every network_stride samples). "
         "The network's errors are correlated over seconds, so this is a few times its RMSE (the paper's 0.3 m/s "
         "was its RMSE on its own data); too large and the filter leans on GNSS alone where fixes drop out",
     )

@@ -8,11 +8,14 @@
   (``odonetlab/training/postfilters.py``).
 - :class:`PassThrough` (``none``): the network speed as it is, clamped.
 
-A filter is causal, takes one sample per call (``step(speed_raw_mps, f_forward_mps2)``), clamps
+A filter is causal, takes one sample per call (``step(speed_raw_mps, f_forward_mps2)``; a
+network speed of None on the samples the network skips, ``SpeedConfig.network_stride``), clamps
 its output to >= 0 and states its group delay ``delay_s``.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -22,11 +25,16 @@ from odonetd.speed.config import SpeedConfig
 class PassThrough:
     delay_s = 0.0
 
-    def reset(self) -> None:
-        pass
+    def __init__(self) -> None:
+        self.reset()
 
-    def step(self, x: float, f_forward: float = 0.0) -> float:
-        return max(x, 0.0)
+    def reset(self) -> None:
+        self._last = 0.0
+
+    def step(self, x: float | None, f_forward: float = 0.0) -> float:
+        if x is not None:
+            self._last = max(x, 0.0)
+        return self._last
 
 
 class KalmanImuSpeed:
@@ -34,7 +42,8 @@ class KalmanImuSpeed:
 
     ``f_x`` is the forward specific force of the compensated sample (m/s^2); ``b`` absorbs
     g * sin(road pitch), the residual accelerometer bias and the pitch mounting error.
-    Written out in scalars (2 x 2 covariance).
+    Written out in scalars (2 x 2 covariance). Every sample predicts with its ``f_x``; a sample
+    with a network speed also corrects.
     """
 
     delay_s = 0.0
@@ -49,8 +58,10 @@ class KalmanImuSpeed:
     def reset(self) -> None:
         self.x = None
 
-    def step(self, z: float, f_forward: float = 0.0) -> float:
+    def step(self, z: float | None, f_forward: float = 0.0) -> float:
         if self.x is None:
+            if z is None:
+                return 0.0
             self.x = (z, 0.0)
             self.p11, self.p12, self.p22 = self.R, 0.0, 0.5**2
             return max(z, 0.0)
@@ -61,6 +72,10 @@ class KalmanImuSpeed:
         p11 = self.p11 - 2.0 * dt * self.p12 + dt * dt * self.p22 + self.qv
         p12 = self.p12 - dt * self.p22
         p22 = self.p22 + self.qb
+        if z is None:
+            self.p11, self.p12, self.p22 = p11, p12, p22
+            self.x = (v, b)
+            return max(v, 0.0)
         s = p11 + self.R
         k1, k2 = p11 / s, p12 / s
         r = z - v
@@ -70,14 +85,17 @@ class KalmanImuSpeed:
         return max(v, 0.0)
 
 
-def make_postfilter(cfg: SpeedConfig, rate_hz: float | None = None):
-    """The filter named by ``cfg.postfilter``, ready for a stream at ``rate_hz``."""
+def make_postfilter(cfg: SpeedConfig, rate_hz: float | None = None, stride: int = 1):
+    """The filter named by ``cfg.postfilter``, ready for a stream at ``rate_hz`` with a network
+    speed every ``stride``-th sample: its variance ``kalman_meas_sd_mps^2`` divided by the stride,
+    the information per second of one speed on every sample."""
     rate = float(rate_hz if rate_hz is not None else cfg.model.sample_rate_hz)
     kind = cfg.postfilter
     if kind == "none":
         return PassThrough()
     if kind == "kalman_imu":
-        return KalmanImuSpeed(rate, cfg.kalman_meas_sd_mps, cfg.kalman_imu_accel_sd, cfg.kalman_imu_bias_psd)
+        return KalmanImuSpeed(rate, cfg.kalman_meas_sd_mps / math.sqrt(stride), cfg.kalman_imu_accel_sd,
+                              cfg.kalman_imu_bias_psd)  # fmt: skip
     raise ValueError(f"unknown postfilter {kind!r}")
 
 

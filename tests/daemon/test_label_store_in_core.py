@@ -97,17 +97,14 @@ def test_stored_samples_are_what_the_network_saw(harvest):
     cfg, core, _, data, raw_at, _, _ = harvest
     model = core.model
     ends = data.window_ends(cfg.speed.model.window)
-    assert len(ends) > 1000
-    pick = ends[np.linspace(0, len(ends) - 1, 200).astype(int)]
-    compared = 0
-    for i in pick:
+    # the windows the core ran the network on (every speed.network_stride-th; none where its window
+    # restarted after a gap, while the store's is consecutive)
+    ran = np.array([i for i in ends if float(data.t_s[i]) in raw_at])
+    assert len(ran) > 0.9 * len(ends) / cfg.speed.network_stride and len(ran) > 200
+    for i in ran[np.linspace(0, len(ran) - 1, 200).astype(int)]:
         t = float(data.t_s[i])
-        if t not in raw_at:
-            continue  # the core's window restarted there (a gap); the store's is consecutive
         w = data.x[i - cfg.speed.model.window + 1 : i + 1][None].astype(np.float32)
         assert model.predict(w) == pytest.approx(raw_at[t], abs=1e-4), t
-        compared += 1
-    assert compared > 150
 
 
 def test_replay_cli_harvests_labels_for_finetuning(harvest, tmp_path):

@@ -17,6 +17,7 @@ from odonetd.data.drive import load_drive
 from odonetlab.evaluation.schedule import drive_first_fix_s
 from odonetd.sim import GnssConfig, ImuErrors, LeverArms, Scenario, accelerate, brake, cruise, simulate, stop, to_drive_folder, turn
 from odonetd.speed.cleaning import WINDOW_SAMPLES
+from odonetd.speed.config import SpeedConfig
 
 REPO = Path(__file__).resolve().parents[2]
 TOOL = REPO / "tools" / "evaluate.py"
@@ -125,7 +126,7 @@ def test_speed_json_keys_and_known_errors(sim_drive, speed_run):
     # the constant network: its raw error is the reference's distance from 5 m/s, exactly
     drive = load_drive(sim_drive)
     t = drive.imu.t_s
-    t = t[(t >= t[0] + WINDOW_SAMPLES / 50.0)]  # outputs once the window is full
+    t = t[(t >= t[0] + WINDOW_SAMPLES / 50.0)][:: SpeedConfig().network_stride]  # outputs once the window is full
     v = drive.speed_ref.at(t)
     assert d["samples"] >= 0.9 * t.size
     assert d["raw"]["rmse"] == pytest.approx(math.sqrt(np.nanmean((v - CONST_SPEED) ** 2)), rel=0.03)
@@ -170,8 +171,9 @@ def test_a_model_of_another_window_runs_with_that_window_configured(sim_drive, t
     (d,) = json.loads(p.stdout)["drives"]
     drive = load_drive(sim_drive)
     t = drive.imu.t_s
-    short, long = t[t >= t[0] + WINDOW_SAMPLES / 50.0], t[t >= t[0] + L / 50.0]
-    assert 0.9 * long.size <= d["samples"] <= long.size < short.size  # one output per sample once the longer window is full
+    stride = SpeedConfig().network_stride  # one output every stride samples once the longer window is full
+    short, long = t[t >= t[0] + WINDOW_SAMPLES / 50.0][::stride], t[t >= t[0] + L / 50.0][::stride]
+    assert 0.9 * long.size <= d["samples"] <= long.size < short.size
     v = drive.speed_ref.at(long)
     assert d["raw"]["rmse"] == pytest.approx(math.sqrt(np.nanmean((v - CONST_SPEED) ** 2)), rel=0.03)
 

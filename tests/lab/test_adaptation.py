@@ -18,6 +18,7 @@ import pytest
 from odonetlab.splits import load_splits
 from odonetlab.training import pipeline
 from odonetlab.studies.adaptation import plan_vehicle
+from odonetd.speed.config import SpeedConfig
 
 REPO = Path(__file__).resolve().parents[2]
 TOOL = REPO / "tools" / "odonet_adapt_study.py"
@@ -97,7 +98,8 @@ def test_end_to_end_learns_from_the_filter_and_scores_other_drives(smoke):
     for m in ("m0", "m1"):
         score = json.loads((vdir / m / "score.json").read_text())
         assert set(score["per_drive"]) == {SCORED}
-        assert math.isfinite(score["speed"]["raw_rmse"]) and score["speed"]["samples"] > 1000
+        # 20 s of network outputs (one every speed.network_stride samples)
+        assert math.isfinite(score["speed"]["raw_rmse"]) and score["speed"]["samples"] > 1000 // SpeedConfig().network_stride
 
     # the labels are the navigation filter's speed: near the true reference, nowhere the poisoned one
     from odonetd.data.drive import load_drive

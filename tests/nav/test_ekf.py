@@ -258,8 +258,36 @@ def test_predict_is_phi_p_phi_t_plus_q():
     dt = 0.02
     f.predict(HAT.llh[0], HAT.llh[2], HAT.v_n, HAT.C_bn, F_M, dt)
     F = ekf.dynamics_matrix(HAT.llh[0], HAT.llh[2], HAT.v_n, HAT.C_bn, F_M, 3600, 3600)
-    Phi = np.eye(ekf.N) + F * dt
-    assert np.allclose(f.P, Phi @ P0 @ Phi.T + np.diag(q * dt))
+    Phi = np.eye(ekf.N) + F * dt + (F * dt) @ (F * dt) / 2
+    assert np.allclose(f.P, Phi @ P0 @ Phi.T + np.diag(q * dt), rtol=1e-12, atol=1e-14)
+    assert f.propagations == 1
+
+
+def test_a_lazy_propagation_is_one_step_over_the_pending_interval_with_the_mean_specific_force():
+    """Five 20 ms samples with lazy_s = 0.1: nothing is propagated until the fifth (P_lagged still
+    P0), or until something reads P; then one step of 0.1 s with the mean specific force."""
+    rng = np.random.default_rng(6)
+    P0 = _random_spd(ekf.N, rng)
+    q = np.linspace(1e-6, 1e-5, ekf.N)
+    f_b = [np.asarray(F_M) + rng.normal(size=3) * 0.5 for _ in range(5)]
+    args = (HAT.llh[0], HAT.llh[2], HAT.v_n, HAT.C_bn)
+    lazy = ekf.Ekf(P0, q, 3600, 3600, lazy_s=0.1)
+    for k in range(4):
+        lazy.predict(*args, f_b[k], 0.02, q)
+    assert lazy.propagations == 0 and np.array_equal(lazy.P_lagged, 0.5 * (P0 + P0.T))
+    lazy.predict(*args, f_b[4], 0.02, q)
+    assert lazy.propagations == 1
+    once = ekf.Ekf(P0, q, 3600, 3600)
+    once.predict(*args, np.mean(f_b, axis=0), 0.1, q)
+    assert np.allclose(lazy.P_lagged, once.P, rtol=1e-12, atol=1e-15)
+    # reading P propagates what is pending; a change of the noise densities propagates the old first
+    lazy.predict(*args, f_b[0], 0.02, q)
+    P_read = lazy.P
+    assert lazy.propagations == 2 and P_read is lazy.P_lagged
+    q2 = q * 2.0
+    lazy.predict(*args, f_b[0], 0.02, q)
+    lazy.predict(*args, f_b[0], 0.02, q2)
+    assert lazy.propagations == 3  # the first with q, the second pending with q2
 
 
 def test_condition_repairs_an_indefinite_covariance():
@@ -275,3 +303,42 @@ def test_condition_repairs_an_indefinite_covariance():
     g.P[3, 3] = np.nan
     with pytest.raises(FloatingPointError):
         g.condition(full_check=False)
+
+
+def test_a_measurement_standing_for_n_is_n_of_the_same_value_gated_as_one():
+    """``r / n`` with ``r_gate = r`` (a network speed every n-th sample, Navigator.add_speed) is the
+    same value applied n times with ``r``, each innovation after the last correction; its NIS is one
+    measurement's, so an innovation one speed's error explains passes though ``r / n`` alone would
+    refuse it."""
+    rng = np.random.default_rng(7)
+    P0 = _random_spd(ekf.N, rng) * 0.01
+    h = rng.normal(size=ekf.N)
+    r, n, y = 0.5, 5, 0.3
+    one = ekf.Ekf(P0, np.zeros(ekf.N), 3600, 3600)
+    dx1, nis1, acc1 = one.update(np.array([y]), h[None], np.array([r / n]), gate=1e9, r_gate=np.array([r]))
+    seq = ekf.Ekf(P0, np.zeros(ekf.N), 3600, 3600)
+    total, y_k = np.zeros(ekf.N), y
+    for _ in range(n):
+        dx, _, _ = seq.update(np.array([y_k]), h[None], np.array([r]), gate=1e9)
+        total += dx
+        y_k -= h @ dx  # the innovation after the closed-loop correction
+    assert np.allclose(one.P, seq.P, rtol=1e-10, atol=1e-14) and np.allclose(dx1, total, rtol=1e-10, atol=1e-14)
+    hph = h @ P0 @ h
+    assert nis1[0] == pytest.approx(y * y / (hph + r))
+    gate = 3.84
+    y_edge = 0.95 * np.sqrt(gate * (hph + r))
+    assert (hph + r) / (hph + r / n) > 1.2  # r dominates: r / n alone would refuse y_edge
+    _, _, as_one = ekf.Ekf(P0, np.zeros(ekf.N), 3600, 3600).update(np.array([y_edge]), h[None], np.array([r / n]), gate,
+                                                                  r_gate=np.array([r]))
+    _, _, alone = ekf.Ekf(P0, np.zeros(ekf.N), 3600, 3600).update(np.array([y_edge]), h[None], np.array([r / n]), gate)
+    assert as_one.tolist() == [True] and alone.tolist() == [False]
+
+
+def test_add_speed_refuses_a_count_of_samples_that_is_not_a_positive_integer():
+    from odonetd.nav.navigator import Navigator
+
+    nav = Navigator()
+    for bad in (0, -1, 2.5, "5"):
+        with pytest.raises(ValueError, match=f"add_speed: samples {bad!r} is not an integer >= 1"):
+            nav.add_speed(1.0, 3.0, 0.5, "pseudo", bad)
+    nav.add_speed(1.0, 3.0, 0.5, "pseudo", 5)  # queued

@@ -98,11 +98,13 @@ def test_card_that_lies_about_the_graph_is_refused(model_copy):
         OdoNetModel.load(onnx, card, ModelConfig())
 
 
-def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, car2_clean):
-    """The daemon's per-sample path equals the evaluation's batch path on a real drive."""
+@pytest.mark.parametrize("stride", [1, 5])
+def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, car2_clean, stride):
+    """The daemon's per-sample path equals the evaluation's batch path on a real drive: the
+    network on every ``stride``-th full window, the post-filter on every sample in between."""
     cd = car2_clean
     m = OdoNetModel.load(*committed_model, ModelConfig())
-    cfg = SpeedConfig()
+    cfg = dataclasses.replace(SpeedConfig(), network_stride=stride)
     po = PseudoOdometer(m, cfg)
     lo, hi, L = 2000, 3000, cfg.model.window
 
@@ -111,11 +113,17 @@ def test_pseudo_odometer_streams_what_the_batch_path_computes(committed_model, c
         return [o for o in outs if o is not None]
 
     outs = stream(po)
-    assert len(outs) == hi - lo - (L - 1) and po.counters.outputs == len(outs)
-    ends = np.arange(lo + L - 1, hi)
+    every = np.arange(lo + L - 1, hi)  # the samples with a full window
+    ends = every[::stride]
+    assert len(outs) == len(ends) and po.counters.outputs == len(outs)
     raw = m.predict_batch(windows_at(cd.x, ends))
     assert np.allclose([o.speed_raw_mps for o in outs], raw, atol=1e-4)
-    filt = filter_series(make_postfilter(cfg), raw, cd.x[ends, 3])
+    flt = make_postfilter(cfg, stride=stride)
+    z = dict(zip(ends.tolist(), raw.tolist()))
+    filt_every = [flt.step(z.get(i), float(cd.x[i, 3])) for i in every.tolist()]
+    filt = np.array(filt_every)[::stride]
+    if stride == 1:
+        assert np.allclose(filt, filter_series(make_postfilter(cfg), raw, cd.x[ends, 3]), atol=1e-12)
     assert np.allclose([o.speed_filtered_mps for o in outs], filt, atol=1e-4)
     assert [o.t_s for o in outs] == list(cd.t_s[ends])
     assert all(o.sigma_mps == cfg.pseudo_odo_sd_mps for o in outs)

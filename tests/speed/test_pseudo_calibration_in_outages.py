@@ -20,6 +20,8 @@ remaining error is estimated from the INS velocity the fixes left (a Gauss-Marko
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -165,7 +167,7 @@ def test_the_navigators_measurement_is_the_filtered_speed_at_its_own_instant():
     from odonetd.speed.config import SpeedConfig
     from odonetd.speed.pseudo_odometer import PseudoOdometer
 
-    cfg = SpeedConfig()
+    cfg = dataclasses.replace(SpeedConfig(), network_stride=1)  # a study filter: the network on every sample
     for kind, delay_s in (("kalman_imu", 0.0), ("fir64", 0.64)):
         po = PseudoOdometer(_Ramp(), cfg, postfilter=make_study_postfilter(kind, cfg))
         outs = []

@@ -94,12 +94,14 @@ def test_training_uses_the_architectures_window(car2_clean, tmp_path):
     with pytest.raises(ModelError, match="window"):
         OdoNetModel.load(tmp_path / "odonet.onnx", tmp_path / "odonet.json", ModelConfig())  # the daemon's default window
     # the daemon's per-sample path with that window: the ring fills after L samples, then the batch path's speeds
-    po = PseudoOdometer(m, SpeedConfig(model=ModelConfig(window=L)))
+    scfg = SpeedConfig(model=ModelConfig(window=L))
+    po = PseudoOdometer(m, scfg)
     lo, hi = 1000, 1300
     outs = [po.push(float(car2_clean.t_s[i]), car2_clean.x[i, :3], car2_clean.x[i, 3:]) for i in range(lo, hi)]
-    assert all(o is None for o in outs[: L - 1]) and all(o is not None for o in outs[L - 1 :])
-    ends = np.arange(lo + L - 1, hi)
-    assert np.allclose([o.speed_raw_mps for o in outs[L - 1 :]], m.predict_batch(windows_at(car2_clean.x, ends, L)), atol=1e-4)
+    ran = [k for k, o in enumerate(outs) if o is not None]  # the network on every network_stride-th full window
+    assert ran == list(range(L - 1, hi - lo, scfg.network_stride))
+    ends = lo + np.array(ran)
+    assert np.allclose([outs[k].speed_raw_mps for k in ran], m.predict_batch(windows_at(car2_clean.x, ends, L)), atol=1e-4)
 
 
 def test_window_study_test_names():

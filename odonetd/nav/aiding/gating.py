@@ -53,11 +53,14 @@ class Gating:
         r: Array,
         no_soft: Array | None = None,
         held: Array | None = None,
+        r_gate: Array | None = None,
     ) -> Array:
         """Gated update and feedback; returns the accepted-component mask (soft-used ones False).
 
         ``no_soft`` marks components that must not be soft-used even after a run of rejections;
-        ``held`` replaces the situation's held-state mask (:meth:`_held`) for this update.
+        ``held`` replaces the situation's held-state mask (:meth:`_held`) for this update;
+        ``r_gate`` the variances the gate judges the innovation with, where they differ from the
+        update's ``r`` (a measurement that stands for several, :meth:`Navigator.add_speed`).
         """
         if held is None:
             held, _ = self._held()
@@ -78,10 +81,10 @@ class Gating:
             # jumped: soft use only, and the reset to GNSS decides (gnss.py)
             rows = soft if kind != "gnss" else soft & (np.abs(y) <= self._gnss_escape_max)
             if rows.any():
-                self._last_inflated = self._inflate_for(kind, y, H, r, rows, gate)
+                self._last_inflated = self._inflate_for(kind, y, H, r if r_gate is None else r_gate, rows, gate)
                 soft = soft & ~rows  # the inflated components now fit the gate with their own variance
                 soft = soft if soft.any() else None
-        dx, nis, acc = self._ekf.update(y, H, r, gate, held, soft)
+        dx, nis, acc = self._ekf.update(y, H, r, gate, held, soft, r_gate)
         n_acc = int(np.count_nonzero(acc))
         self._last_dx = dx
         self._last_nis = nis

@@ -64,7 +64,9 @@ class OdometerAiding:
         self._calib_check = CalibrationCheck(oc.calibration_check_lag_s, oc.calibration_check_window_s,
                                              oc.calibration_check_min_s, oc.calibration_check_ratio)  # fmt: skip
 
-    def _speed(self, speed: float, sigma: float, source: str) -> None:
+    def _speed(self, speed: float, sigma: float, source: str, samples: int = 1) -> None:
+        """A forward speed of the wheel point (:meth:`Navigator.add_speed`); ``samples``: the IMU
+        samples it stands for."""
         if self._search is not None:  # the speed is along an axis not known yet
             self._health.count("speed_mounting_unknown")
             return
@@ -76,7 +78,7 @@ class OdometerAiding:
             oc = self.cfg.odometer
             gnss = self._gnss_arriving()
             if not gnss and oc.outage_error_tau_s > 0.0:
-                self._outage_error_update(v_v, Hv, speed, sigma)
+                self._outage_error_update(v_v, Hv, speed, sigma, samples)
                 return
             if gnss:
                 self._end_outage_error()
@@ -85,7 +87,7 @@ class OdometerAiding:
                 # without fixes the network speed is used as it is: the scale/offset fitted to the last
                 # minute(s) are then its segment-long errors, not a calibration (odo_calibration.py)
                 y, H, r = updates.wheel_odometer(v_v, Hv, speed, sigma)
-                self._update("pseudo_odo", y, H, r)
+                self._speed_update("pseudo_odo", y, H, r, samples)
                 return
             y, H, r = updates.pseudo_odometer(v_v, Hv, self._odo_scale, self._odo_offset, speed, sigma)
             held = None
@@ -93,17 +95,25 @@ class OdometerAiding:
                 # GNSS carries the velocity: calibrate scale/offset only. They are calibrated also
                 # while the gate refuses the fixes for a while (docs/studies/parameter-studies.md)
                 held = self._calib_only
-            self._update("pseudo_odo", y, H, r, held=held)
+            self._speed_update("pseudo_odo", y, H, r, samples, held)
         else:
             y, H, r = updates.wheel_odometer(v_v, Hv, speed, sigma)
-            self._update("wheel_odo" if source == "wheel" else "wheel_line", y, H, r)
+            self._speed_update("wheel_odo" if source == "wheel" else "wheel_line", y, H, r, samples)
+
+    def _speed_update(self, kind: str, y: Array, H: Array, r: Array, samples: int, held: Array | None = None) -> None:
+        """A speed that stands for ``samples`` IMU samples: applied as that many measurements of the
+        same value (variance ``r / samples``), gated as one (``r``: one speed's own error)."""
+        if samples == 1:
+            self._update(kind, y, H, r, held=held)
+        else:
+            self._update(kind, y, H, r / samples, held=held, r_gate=r)
 
     def _calibration_applied(self) -> bool:
         """Whether the scale/offset learned with GNSS are applied to the network speed in an outage."""
         mode = self.cfg.odometer.pseudo_calibration_in_outages
         return mode == "always" or (mode == "auto" and self._calib_check.use_calibration())
 
-    def _outage_error_update(self, v_v: Array, Hv: Array, speed: float, sigma: float) -> None:
+    def _outage_error_update(self, v_v: Array, Hv: Array, speed: float, sigma: float, samples: int) -> None:
         """Pseudo-odometer update without GNSS, the network's own error ``e`` a first-order Gauss-Markov
         process (``odometer.outage_error_tau_s`` / ``_sd_mps``) estimated with the navigation states.
 
@@ -148,7 +158,7 @@ class OdometerAiding:
         y, H, r = updates.pseudo_odometer(v_v, Hv, self._odo_scale if oe.applied else 0.0, self._odo_offset, speed, sigma)
         if not oe.applied:
             H[0, ekf.ODO_SCALE] = 0.0  # the scale is not part of this measurement
-        self._update("pseudo_odo", y, H, r)
+        self._speed_update("pseudo_odo", y, H, r, samples)
 
     def _end_outage_error(self) -> None:
         """Fixes are back: the offset state is the learned offset again, as it was when they stopped."""
