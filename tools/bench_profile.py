@@ -8,8 +8,9 @@
 
 The replay is that of ``tools/bench.py`` (the demo drive's recording through
 ``ProcessingCore.feed``). Stages are timed by wrapping the functions that implement them with
-``time.perf_counter`` (inclusive times; nested stages are subtracted from their parent, so the
-rows add up to the total). A stage whose function does not exist in the tree being measured is
+``time.perf_counter``, each stage's own time (a stage called inside another, such as the
+covariance propagation that an update's first use of P runs, is timed as itself and not as its
+caller), so the rows add up to the total. A stage whose function does not exist in the tree being measured is
 left out. Figures are microseconds per IMU sample (total over the replay / IMU samples).
 
 ``--classes``: the IMU samples sorted by the heavy work each carried (a GNSS update, a wheel-line
@@ -45,26 +46,27 @@ from odonetd.core import ProcessingCore, load_model  # noqa: E402
 from odonetd.io.demo import ensure_demo_drive  # noqa: E402
 from odonetd.recorder import read_recording  # noqa: E402
 
-# (stage, parent stage or None, module, attribute path): the function whose calls are the stage
+# (stage, module, attribute path): the function whose calls are the stage (its own time: the
+# stages it calls, wherever they are called from, are timed as theirs)
 STAGES = (
-    ("decode (IMU link)", None, "firmware_protocol.imu_link", "FrameDecoder.feed"),
-    ("decode (UBX + fix)", None, "odonetd.core", "ProcessingCore._feed_ubx_frame"),
-    ("time map", None, "odonetd.timesync", "TimeSync.on_imu"),
-    ("navigator", None, "odonetd.nav.navigator", "Navigator.add_imu"),
-    ("strapdown", "navigator", "odonetd.nav.navigator", "mechanise"),
-    ("covariance propagation", "navigator", "odonetd.nav.ekf", "Ekf.predict"),
-    ("covariance conditioning", "navigator", "odonetd.nav.ekf", "Ekf.condition"),
-    ("updates (GNSS)", "navigator", "odonetd.nav.navigator", "Navigator._gnss"),
-    ("updates (speed)", "navigator", "odonetd.nav.navigator", "Navigator._speed"),
-    ("updates (NHC/ZUPT per sample)", "navigator", "odonetd.nav.navigator", "Navigator._sample_updates"),
-    ("navigator solution", None, "odonetd.nav.navigator", "Navigator.solution.fget"),
-    ("navigator speed solution", None, "odonetd.nav.navigator", "Navigator.speed_solution.fget"),
-    ("cleaning", None, "odonetd.core", "compensate"),
-    ("pseudo-odometer (window+network+post-filter)", None, "odonetd.speed.pseudo_odometer", "PseudoOdometer.push"),
-    ("network (onnxruntime)", "pseudo-odometer (window+network+post-filter)", "odonetd.speed.model", "OdoNetModel.predict"),
-    ("wheel line", None, "odonetd.speed.wheel_line", "WheelLine.push"),
-    ("CAN encoding", None, "odonetd.core", "ProcessingCore._emit_speed"),
-    ("status frames", None, "odonetd.core", "ProcessingCore._status_frames"),
+    ("decode (IMU link)", "firmware_protocol.imu_link", "FrameDecoder.feed"),
+    ("decode (UBX + fix)", "odonetd.core", "ProcessingCore._feed_ubx_frame"),
+    ("time map", "odonetd.timesync", "TimeSync.on_imu"),
+    ("navigator", "odonetd.nav.navigator", "Navigator.add_imu"),
+    ("strapdown", "odonetd.nav.navigator", "mechanise"),
+    ("covariance propagation", "odonetd.nav.ekf", "Ekf._propagate"),
+    ("covariance conditioning", "odonetd.nav.ekf", "Ekf.condition"),
+    ("updates (GNSS)", "odonetd.nav.navigator", "Navigator._gnss"),
+    ("updates (speed)", "odonetd.nav.navigator", "Navigator._speed"),
+    ("updates (NHC/ZUPT per sample)", "odonetd.nav.navigator", "Navigator._sample_updates"),
+    ("navigator solution", "odonetd.nav.navigator", "Navigator.solution.fget"),
+    ("navigator speed solution", "odonetd.nav.navigator", "Navigator.speed_solution.fget"),
+    ("cleaning", "odonetd.core", "compensate"),
+    ("pseudo-odometer (window+network+post-filter)", "odonetd.speed.pseudo_odometer", "PseudoOdometer.push"),
+    ("network (onnxruntime)", "odonetd.speed.model", "OdoNetModel.predict"),
+    ("wheel line", "odonetd.speed.wheel_line", "WheelLine.push"),
+    ("CAN encoding", "odonetd.core", "ProcessingCore._emit_speed"),
+    ("status frames", "odonetd.core", "ProcessingCore._status_frames"),
 )
 
 
@@ -82,33 +84,40 @@ def _resolve(modname: str, path: str):
 CLOCK = time.perf_counter
 
 
-def _wrap(acc: dict, name: str):
+def _wrap(acc: dict, name: str, inner: list):
+    """``fn`` timed into ``acc[name]``, less the time of the timed stages it called (``inner``
+    holds, per timed call in progress, the time of the stages called inside it)."""
     def deco(fn):
         def timed(*a, **kw):
+            inner.append(0.0)
             t0 = CLOCK()
             try:
                 return fn(*a, **kw)
             finally:
-                acc[name] = acc.get(name, 0.0) + CLOCK() - t0
+                spent = CLOCK() - t0
+                acc[name] = acc.get(name, 0.0) + spent - inner.pop()
+                if inner:
+                    inner[-1] += spent
         return timed
     return deco
 
 
 def install(acc: dict) -> None:
-    for name, _, modname, path in STAGES:
+    inner: list[float] = []
+    for name, modname, path in STAGES:
         parts = path.split(".")
         if parts[-1] == "fget":  # a property
             mod, owner, attr = _resolve(modname, ".".join(parts[:-1]))
             prop = getattr(owner, attr, None) if owner is not None else None
             if not isinstance(prop, property):
                 continue
-            setattr(owner, attr, property(_wrap(acc, name)(prop.fget)))
+            setattr(owner, attr, property(_wrap(acc, name, inner)(prop.fget)))
         else:
             mod, owner, attr = _resolve(modname, path)
             fn = getattr(owner, attr, None) if owner is not None else None
             if fn is None:
                 continue
-            setattr(owner, attr, _wrap(acc, name)(fn))
+            setattr(owner, attr, _wrap(acc, name, inner)(fn))
 
 
 def new_core(onnx: Path, card: Path) -> ProcessingCore:
@@ -252,12 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     acc: dict[str, float] = {}
     install(acc)
     wall, n = replay(records, new_core(onnx, card))
-    own = dict(acc)
-    for name, parent, _, _ in STAGES:
-        if parent is not None and name in acc and parent in own:
-            own[parent] -= acc[name]
-    rows = [(name, own[name] / n * 1e6) for name, *_ in STAGES if name in own]
-    rows.append(("other (core glue, outputs, replay loop)", (wall - sum(acc[k] for k, p, *_ in STAGES if p is None and k in acc)) / n * 1e6))
+    rows = [(name, acc[name] / n * 1e6) for name, *_ in STAGES if name in acc]
+    rows.append(("other (core glue, outputs, replay loop)", (wall - sum(acc.values())) / n * 1e6))
     out = {"samples": n, "total_us_per_sample": round(wall / n * 1e6, 1),
            "stages_us_per_sample": {k: round(v, 1) for k, v in rows}}
     if args.json:

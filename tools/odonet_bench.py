@@ -3,13 +3,15 @@
 
     .venv/bin/python tools/odonet_bench.py [--model models/odonet.onnx] [--samples 5000] [--json]
 
-Prints median and p99 microseconds per 50 Hz sample for each post-filter, and the bare
-onnxruntime call on one window, on this machine with one thread.
+Prints median and p99 microseconds per 50 Hz sample for each post-filter with the network on every
+sample, for the shipped configuration (the network on every ``speed.network_stride``-th), and the
+bare onnxruntime call on one window, on this machine with one thread.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -44,8 +46,12 @@ def main(argv=None) -> int:
         model.predict(x)
         ts[i] = time.perf_counter() - t0
     out["predict_us"] = {"p50": float(np.median(ts) * 1e6), "p99": float(np.percentile(ts, 99) * 1e6)}
-    for kind in ("none", "fir64", "kalman", "kalman_imu"):
-        po = PseudoOdometer(model, SpeedConfig(), postfilter=make_study_postfilter(kind))
+    every_sample = dataclasses.replace(SpeedConfig(), network_stride=1)
+    for kind in ("none", "fir64", "kalman", "kalman_imu", "shipped"):
+        if kind == "shipped":  # kalman_imu with the network on every network_stride-th sample
+            po = PseudoOdometer(model, SpeedConfig())
+        else:  # the network on every sample
+            po = PseudoOdometer(model, every_sample, postfilter=make_study_postfilter(kind))
         for i in range(60):
             po.push(i * 0.02, w[i], f[i])
         ts = np.empty(args.samples)
