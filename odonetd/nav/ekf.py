@@ -164,19 +164,19 @@ class Ekf:
 
     The covariance is propagated lazily, as PX4 EKF2 predicts it on down-sampled IMU data: the
     strapdown integrates every sample, :meth:`predict` only accumulates the interval (its specific
-    force averaged) until ``lazy_s`` seconds are pending or something reads :attr:`P` (an update,
-    a reset), and then propagates it in one step with ``Phi = I + F T + (F T)^2 / 2`` (the series
-    of ``exp(F T)`` to second order: over 0.1 s the velocity's coupling of attitude into position
-    counts) and ``Q = diag(q) T`` (the white-noise densities in ``q`` are isotropic per 3-block, so
-    ``G Qc G^T = Qc``). A change of ``q`` (compared by identity: the navigator's are cached per
-    situation) propagates what is pending with the old one. ``lazy_s`` 0 propagates every call. Each propagation is
-    followed by :meth:`condition`, with the positive-definite check every ``pd_check_every``-th.
-    ``update`` gates each component by its normalised innovation squared and applies the rest in
-    Joseph form.
+    force averaged) until ``propagate_interval_s`` are pending or something reads :attr:`P` (an
+    update, a reset), and then propagates it in one step with ``Phi = I + F T + (F T)^2 / 2`` (the
+    series of ``exp(F T)`` to second order: over 0.1 s the velocity's coupling of attitude into
+    position counts) and ``Q = diag(q) T`` (the white-noise densities in ``q`` are isotropic per
+    3-block, so ``G Qc G^T = Qc``). A change of ``q`` (compared by identity: the navigator's are
+    cached per situation) propagates what is pending with the old one; ``propagate_interval_s`` 0
+    propagates every call. Each propagation is followed by :meth:`condition`, with the
+    positive-definite check every ``pd_check_every``-th. ``update`` gates each component by its
+    normalised innovation squared and applies the rest in Joseph form.
     """
 
     def __init__(self, P0: Array, q_density: Array, tau_g_s: float, tau_a_s: float, min_variance: float = 1e-14,
-                 lazy_s: float = 0.0, pd_check_every: int = 50):  # fmt: skip
+                 propagate_interval_s: float = 0.0, pd_check_every: int = 50):  # fmt: skip
         P0 = np.array(P0, dtype=float)
         if P0.shape != (N, N):
             raise ValueError(f"Ekf: P0 has shape {P0.shape}, expected ({N}, {N})")
@@ -185,11 +185,10 @@ class Ekf:
         self.tau_g_s = float(tau_g_s)
         self.tau_a_s = float(tau_a_s)
         self.min_variance = float(min_variance)
-        self.lazy_s = float(lazy_s)
+        self.propagate_interval_s = float(propagate_interval_s)
         self.pd_check_every = int(pd_check_every)
         self._F = np.zeros((N, N))
         self._Phi = np.zeros((N, N))
-        self._I = np.eye(N)
         self._diag = np.arange(N) * (N + 1)
         self.repairs = 0
         self.propagations = 0
@@ -211,7 +210,7 @@ class Ekf:
 
     @property
     def P_lagged(self) -> Array:
-        """The covariance as last propagated or updated, at most ``lazy_s`` behind the nominal
+        """The covariance as last propagated or updated, at most ``propagate_interval_s`` behind the nominal
         state, without propagating: the solution's standard deviations read it, so that reading
         them never changes when the filter propagates (the daemon and the evaluation, which read
         the solution at different rates, compute the same)."""
@@ -232,7 +231,7 @@ class Ekf:
         fdt[2] += float(f_b[2]) * dt
         self._pend_dt += dt
         self._pend_args = (lat, h, v_n, C_bn, q)
-        if self._pend_dt >= self.lazy_s - 1e-9:
+        if self._pend_dt >= self.propagate_interval_s - 1e-9:
             self._propagate()
 
     def _propagate(self) -> None:

@@ -264,14 +264,14 @@ def test_predict_is_phi_p_phi_t_plus_q():
 
 
 def test_a_lazy_propagation_is_one_step_over_the_pending_interval_with_the_mean_specific_force():
-    """Five 20 ms samples with lazy_s = 0.1: nothing is propagated until the fifth (P_lagged still
+    """Five 20 ms samples with propagate_interval_s = 0.1: nothing is propagated until the fifth (P_lagged still
     P0), or until something reads P; then one step of 0.1 s with the mean specific force."""
     rng = np.random.default_rng(6)
     P0 = _random_spd(ekf.N, rng)
     q = np.linspace(1e-6, 1e-5, ekf.N)
     f_b = [np.asarray(F_M) + rng.normal(size=3) * 0.5 for _ in range(5)]
     args = (HAT.llh[0], HAT.llh[2], HAT.v_n, HAT.C_bn)
-    lazy = ekf.Ekf(P0, q, 3600, 3600, lazy_s=0.1)
+    lazy = ekf.Ekf(P0, q, 3600, 3600, propagate_interval_s=0.1)
     for k in range(4):
         lazy.predict(*args, f_b[k], 0.02, q)
     assert lazy.propagations == 0 and np.array_equal(lazy.P_lagged, 0.5 * (P0 + P0.T))
