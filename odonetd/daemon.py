@@ -8,9 +8,10 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   timing overrun);
 - a tick: the core's input timeouts, the CAN output's retries and reopening, and the systemd
   watchdog ping (``WATCHDOG=1`` at half of ``WatchdogSec``, see "Watchdog" below); every
-  ``TICK_S`` while it has work (frames queued for the bus, a silent IMU's frames), else every
-  ``IDLE_TICK_S``, and at the moment the IMU would turn silent (each IMU sample's frames poll the
-  bus themselves; a wake-up costs more than the tick's work, docs/performance.md);
+  ``TICK_S`` while it has work (frames queued for the bus, a silent IMU's frames), else at the
+  moment the IMU would turn silent or the next watchdog slot comes, whichever is first, and at
+  least every ``IDLE_TICK_S`` (each IMU sample's frames poll the bus themselves; a wake-up costs
+  more than the tick's work, docs/performance.md);
 - every exception of the loop's work is counted by where it happened (``core.exceptions``,
   ``recorder.exceptions``, ``output.exceptions``, ``tick.exceptions``, ``periodic.exceptions``;
   all of them in ``loop.exceptions``), logged the first time and every 1000th, and survived: one
@@ -32,7 +33,8 @@ asyncio lives only here and in :mod:`odonetd.io`; the processing core is synchro
   fatal); the inputs are opened; ``READY=1`` once the model is loaded and both inputs are open,
   or after ``READY_WAIT_S`` with a STATUS naming the input still missing (the box then runs
   degraded rather than not at all); a READY=1 that could not be sent is sent again every
-  ``READY_RETRY_S`` (counted ``notify.ready_failed``);
+  ``READY_RETRY_S`` (counted ``notify.ready_failed``); before the loop starts, the heap is
+  settled (:func:`settle_heap`);
 - SIGTERM / SIGINT: ``STOPPING=1``, inputs closed, queued frames flushed, state saved, recorder
   and label store flushed, metrics written, exit 0. SIGHUP saves the state and rewrites the metrics.
 
@@ -59,7 +61,9 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import gc
 import logging
+import math
 import os
 import signal
 import threading
@@ -86,7 +90,7 @@ RUNNING, NO_INPUT, FAILING = "running", "no input", "failing"
 READY_RETRY_S = 0.5  # a READY=1 that could not be sent is sent again this often ...
 READY_RETRIES = 60  # ... this many times
 TICK_S = 0.01  # the tick's period while it has work
-IDLE_TICK_S = 0.05  # ... and while it has none (the IMU streaming, nothing queued for the bus)
+IDLE_TICK_S = VERDICT_PERIOD_S  # ... the longest sleep while it has none (the IMU streaming, nothing queued)
 
 
 class StartupError(RuntimeError):
@@ -304,15 +308,15 @@ class Daemon:
                 elif wd is not None:
                     self.health.count("watchdog.withheld")
                 next_wd = now + period
-            await asyncio.sleep(self._tick_sleep_s(time.monotonic()))
+            await asyncio.sleep(self._tick_sleep_s(time.monotonic(), next_wd))
 
-    def _tick_sleep_s(self, now: float) -> float:
+    def _tick_sleep_s(self, now: float, next_watchdog: float = math.inf) -> float:
         """Until the next tick: ``TICK_S`` while frames wait for the bus or the IMU is silent; else
-        ``IDLE_TICK_S``, or less where the IMU turns silent sooner (its frames 'not available' then
-        start on time)."""
+        until the IMU would turn silent (its frames 'not available' then start on time) or the
+        watchdog slot at ``next_watchdog`` comes, at most ``IDLE_TICK_S``."""
         if self.output.queue:
             return TICK_S
-        return min(IDLE_TICK_S, max(TICK_S, self.core.silent_in_s(now)))
+        return max(TICK_S, min(IDLE_TICK_S, self.core.silent_in_s(now), next_watchdog - now))
 
     def _pipeline_verdict(self, now: float) -> str:
         """Whether the loop turned what arrived since the last verdict into work (module
@@ -538,7 +542,18 @@ def run_daemon(cfg: Config, config_path: Path | None = None) -> int:
         log.error("%s", exc)
         print(f"odonetd: {exc}", flush=True, file=__import__("sys").stderr)
         return 1
+    settle_heap()
     return asyncio.run(d.run())
+
+
+def settle_heap() -> None:
+    """Once started (the modules imported, the model loaded, the core built): collect, then move
+    every object left into the garbage collector's permanent generation (``gc.freeze``). They live
+    as long as the process; without this each full collection scans them all, tens of thousands of
+    objects, a pause of milliseconds on the sample it falls on (docs/performance.md); the
+    collections while running then scan only what the processing made."""
+    gc.collect()
+    gc.freeze()
 
 
 def format_status(doc: dict) -> str:

@@ -231,6 +231,34 @@ def test_silent_in_s_says_when_the_tick_starts_to_have_work(tiny_model, records)
     assert frames and all(not cf.decode_speed(f.data).valid for f in frames if f.name == "speed")
 
 
+def test_the_daemon_ticks_when_the_imu_would_turn_silent_or_the_watchdog_is_due(tiny_model, records, tmp_path):
+    """While the IMU streams and nothing waits for the bus, the daemon's tick sleeps until the IMU
+    could turn silent or the next watchdog slot, whichever is first (at most ``IDLE_TICK_S``);
+    every ``TICK_S`` while the IMU is silent or frames are queued."""
+    from odonetd.daemon import IDLE_TICK_S, TICK_S, Daemon
+    from odonetd.io.notify import SystemdNotifier
+
+    cfg = demo_cfg(tiny_model, output={"interface": "candump-log", "log_path": str(tmp_path / "can.log")},
+                   recorder={"enabled": False}, persistence={"state_file": str(tmp_path / "state.json")},
+                   health={"metrics_file": str(tmp_path / "metrics.json")})  # fmt: skip
+    d = Daemon(cfg, notifier=SystemdNotifier(environ={}))
+    d.prepare()
+    try:
+        head = [r for r in records if r.t_rx < 1010.0]
+        run(cfg, head, core=d.core)
+        last = max(r.t_rx for r in head if r.source == "imu" and isinstance(decode_frame(r.data), ImuSample))
+        timeout = cfg.core.imu_timeout_s
+        assert timeout < IDLE_TICK_S
+        assert d._tick_sleep_s(last + 0.02) == pytest.approx(timeout - 0.02)  # until the IMU turns silent
+        assert d._tick_sleep_s(last + 0.02, last + 0.07) == pytest.approx(0.05)  # the watchdog comes first
+        assert d._tick_sleep_s(last + 0.02, last) == TICK_S  # a slot already due: at once, not in the past
+        assert d._tick_sleep_s(last + timeout + 0.01) == TICK_S  # silent: the 'not available' frames' rate
+        d.output.queue.append((last, OutFrame(last, 0x2A0, bytes(8))))
+        assert d._tick_sleep_s(last + 0.02) == TICK_S  # a frame waits for the bus
+    finally:
+        d.output.close()
+
+
 def test_firmware_reboot_restarts_the_filter_and_flags_degraded(tiny_model, records):
     """The IMU board reboots at t = 30 s: its clock and sequence counter restart from 0 and it
     announces a new boot_id."""

@@ -187,3 +187,48 @@ def test_daemon_refuses_a_config_writable_by_others(tmp_path, tiny_model):
     r = subprocess.run([sys.executable, "-m", "odonetd", "run", "--config", str(cfg)], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 1 and "writable by any user" in r.stderr
+
+
+def test_once_started_the_daemon_leaves_its_start_up_objects_out_of_the_collections():
+    """settle_heap (run_daemon, before the loop starts): what exists then is collected or frozen, so
+    a full collection while running scans only what the processing made since."""
+    import gc
+
+    from odonetd.daemon import settle_heap
+
+    before = len(gc.get_objects())
+    try:
+        settle_heap()
+        assert gc.get_freeze_count() >= 0.9 * before
+        assert len(gc.get_objects()) < 0.01 * before  # what a full collection still scans
+    finally:
+        gc.unfreeze()
+
+
+LAZY_IMPORT_PROBE = r"""
+import sys
+from odonetd.config import config_from_mapping
+from odonetd.core import ProcessingCore, load_model
+from odonetd.recorder import read_recording
+import yaml
+cfg = config_from_mapping(yaml.safe_load(sys.argv[1]))
+core = ProcessingCore(cfg, load_model(cfg))
+before = set(sys.modules)
+for r in read_recording(sys.argv[2]):
+    if r.source != "note":
+        core.feed(r.source, r.payload, r.t_rx)
+        core.tick(r.t_rx)
+print(core.wheel_line.counters.columns, core.wheel_line.counters.k_columns, sorted(set(sys.modules) - before))
+"""
+
+
+def test_a_started_core_imports_nothing_while_it_processes_a_drive(tiny_model, sim_drive):
+    """Every module the processing uses is imported when the core is built: numpy loads some of its
+    own (numpy.fft, numpy.ma) on first use, which mid-drive would stall the sample of the first
+    spectrum or k evidence by tens of milliseconds. A fresh process, the demo drive's recording."""
+    m = with_model({"nav": {"imu": {"sample_convention": "average"}}}, *tiny_model)
+    out = subprocess.run([sys.executable, "-c", LAZY_IMPORT_PROBE, yaml.safe_dump(m), str(sim_drive[1])],
+                         capture_output=True, text=True, timeout=300, check=True).stdout.split(" ", 2)  # fmt: skip
+    columns, k_columns, new_modules = int(out[0]), int(out[1]), out[2].strip()
+    assert columns > 0 and k_columns > 0  # the wheel line's spectra and its k evidence ran
+    assert new_modules == "[]"
