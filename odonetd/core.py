@@ -85,7 +85,7 @@ from odonetd.health import Health
 from odonetd.io.can_output import OutFrame
 from odonetd.nav.navigator import FusionMode, Navigator, NavSolution, PersistedNavState, SpeedSolution
 from odonetd.nav.standstill_detector import ImuStandstillDetector
-from odonetd.speed.cleaning import compensate
+from odonetd.speed.cleaning import compensate_sample, strip_roll
 from odonetd.speed.pseudo_odometer import PseudoOdoOutput, PseudoOdometer, SpeedPredictor
 from odonetd.speed.wheel_line import WheelLine
 from odonetd.timesync import COARSE, GOOD_STATES, SYNCED, TimeSync
@@ -300,6 +300,8 @@ class ProcessingCore:
         if saved is None:
             self._gb = np.radians(np.array(cfg.nav.init.gyro_bias_deg_per_s, dtype=float))
             self._ab = np.array(cfg.nav.init.accel_bias_mps2, dtype=float)
+        self._mount_rows: list[list[float]] | None = None  # see _network_rows
+        self._net_rows: list[list[float]] = []
         self.health.set_state("nav", "waiting for time sync")
 
     def persisted_state(self) -> PersistedNavState:
@@ -500,8 +502,7 @@ class ProcessingCore:
         w0, w1, w2 = msg.omega_ib_b
         a0, a1, a2 = msg.f_ib_b
         raw = (float(w0), float(w1), float(w2), float(a0), float(a1), float(a2))
-        omega = np.array(raw[0:3])
-        f = np.array(raw[3:6])
+        omega, f = raw[0:3], raw[3:6]
         if not all(map(math.isfinite, raw)):
             self.health.count("imu.non_finite")
             c.fault_until = t + cfg.core.fault_hold_s
@@ -550,8 +551,7 @@ class ProcessingCore:
 
         pseudo = None
         if self.pseudo is not None:
-            C_bv = self.nav.C_bv
-            omega_v, f_v = compensate(omega, f, self._gb, self._ab, C_bv, apply_roll=cfg.speed.apply_mounting_roll)
+            omega_v, f_v = compensate_sample(omega, f, self._gb.tolist(), self._ab.tolist(), self._network_rows())
             if self.labels is not None:
                 self._offer_label(t, tstate, omega_v, f_v)
             pseudo = self.pseudo.push(t, omega_v, f_v)
@@ -565,7 +565,17 @@ class ProcessingCore:
                         self.nav.set_stationary(pseudo.t_s, pseudo.zero_velocity, "pseudo")
         return self._outputs(t, tstate, pseudo)
 
-    def _wheel_line(self, t: float, omega: np.ndarray, f: np.ndarray, busy: bool) -> None:
+    def _network_rows(self) -> list[list[float]]:
+        """The rows of the mounting the network's input is rotated by: the navigator's ``C_bv``, its
+        roll removed unless ``speed.apply_mounting_roll`` (:func:`odonetd.speed.cleaning.strip_roll`);
+        made again only when the mounting changed."""
+        rows = self.nav.C_bv_rows
+        if rows != self._mount_rows:
+            self._mount_rows = rows
+            self._net_rows = rows if self.cfg.speed.apply_mounting_roll else strip_roll(np.array(rows)).tolist()
+        return self._net_rows
+
+    def _wheel_line(self, t: float, omega, f, busy: bool) -> None:
         """(3b) the wheel-rotation line (:mod:`odonetd.speed.wheel_line`): the raw sample and the
         navigator's speed track in, a wheel-speed measurement to the navigator when one is made;
         ``busy``: the sample carried a GNSS fix (the line's own work then waits a sample)."""

@@ -92,16 +92,16 @@ class FixScreen:
         self.jumps_followed = 0
 
     def check(self, fix: GnssFix) -> str | None:
-        v = np.asarray(fix.v_n, dtype=float)
-        if np.all(np.isfinite(v)) and float(np.linalg.norm(v)) > PLAUSIBLE_SPEED_MPS:
+        # on Python floats: a fix's few numbers, numpy's per-call cost would be most of the work
+        v = [float(x) for x in fix.v_n]
+        if all(map(math.isfinite, v)) and math.hypot(*v) > PLAUSIBLE_SPEED_MPS:
             return "implausible_speed"
         if not PLAUSIBLE_HEIGHT_M[0] <= fix.h_m <= PLAUSIBLE_HEIGHT_M[1]:
             return "implausible_height"
-        sd = np.asarray(fix.sd_ned_m, dtype=float)
-        sd = sd[np.isfinite(sd)]
-        if sd.size and not (np.all(sd >= PLAUSIBLE_SD_M[0]) and np.all(sd <= PLAUSIBLE_SD_M[1])):
+        lo, hi = PLAUSIBLE_SD_M
+        if not all(lo <= s <= hi for s in map(float, fix.sd_ned_m) if math.isfinite(s)):
             return "implausible_sd"
-        if abs(np.degrees(fix.lat_rad)) < NULL_ISLAND_DEG and abs(np.degrees(fix.lon_rad)) < NULL_ISLAND_DEG:
+        if abs(math.degrees(fix.lat_rad)) < NULL_ISLAND_DEG and abs(math.degrees(fix.lon_rad)) < NULL_ISLAND_DEG:
             return "null_island"
         last = self._last
         if self._left is not None and _consistent(self._left, fix) and (last is None or not _consistent(last, fix)):
@@ -136,15 +136,20 @@ def _consistent(a: GnssFix, b: GnssFix) -> bool:
     dt = b.t_s - a.t_s
     if not dt > 0.0:
         return True  # not judged here (a repeated or older epoch)
-    from odonetd.nav.earth import llh_to_ned  # here: odonetd.nav imports this module
+    from odonetd.nav.earth import ned_offset  # here: odonetd.nav imports this module
 
-    d = llh_to_ned(b.llh, a.llh)
-    sd = lambda f: float(np.nanmax(f.sd_ned_m[:2])) if f.has_sd else 3.0  # noqa: E731 (a single fix's typical sd)
-    slack = 3.0 * math.hypot(sd(a), sd(b)) + JUMP_MARGIN_M
-    va = np.asarray(a.v_n, dtype=float)
+    d_n, d_e, _ = ned_offset(b.lat_rad, b.lon_rad, b.h_m, a.lat_rad, a.lon_rad, a.h_m)
+    slack = 3.0 * math.hypot(_horizontal_sd(a), _horizontal_sd(b)) + JUMP_MARGIN_M
+    va_n, va_e = float(a.v_n[0]), float(a.v_n[1])
     reach = PLAUSIBLE_SPEED_MPS * dt
-    if np.all(np.isfinite(va[:2])):
+    if math.isfinite(va_n) and math.isfinite(va_e):
         sd_v = a.sd_v_mps if math.isfinite(a.sd_v_mps) else 1.0
-        off = float(np.hypot(d[0] - va[0] * dt, d[1] - va[1] * dt))
+        off = math.hypot(d_n - va_n * dt, d_e - va_e * dt)
         return off <= min(0.5 * PLAUSIBLE_ACCEL_MPS2 * dt * dt + 3.0 * sd_v * dt, reach) + slack
-    return float(np.hypot(d[0], d[1])) <= reach + slack
+    return math.hypot(d_n, d_e) <= reach + slack
+
+
+def _horizontal_sd(fix: GnssFix) -> float:
+    """The larger of a fix's north and east standard deviations (3 m where it has none: a single
+    fix's typical one)."""
+    return max(float(fix.sd_ned_m[0]), float(fix.sd_ned_m[1])) if fix.has_sd else 3.0

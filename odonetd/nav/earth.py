@@ -113,12 +113,25 @@ def C_ne(lat_rad: float, lon_rad: float) -> Array:
 def llh_to_ned(llh: Array, llh0: Array) -> Array:
     """NED offset of ``llh`` (one point, or an (N, 3) array) from the origin ``llh0``, exact (via ECEF)."""
     llh = np.asarray(llh, dtype=float)
-    single = llh.ndim == 1
-    pts = np.atleast_2d(llh)
-    r0 = llh_to_ecef(np.asarray(llh0, dtype=float))
-    C = C_ne(llh0[0], llh0[1])
-    out = np.array([C.T @ (llh_to_ecef(p) - r0) for p in pts])
-    return out[0] if single else out
+    lat0, lon0, h0 = np.asarray(llh0, dtype=float).tolist()
+    out = np.array([ned_offset(lat, lon, h, lat0, lon0, h0) for lat, lon, h in np.atleast_2d(llh).tolist()])
+    return out[0] if llh.ndim == 1 else out
+
+
+def ned_offset(lat: float, lon: float, h: float, lat0: float, lon0: float, h0: float) -> tuple[float, float, float]:
+    """:func:`llh_to_ned` of one point on Python floats: the ECEF difference (:func:`llh_to_ecef`)
+    resolved in the NED frame at the origin (``C_ne^T``, :func:`C_ne`)."""
+    def ecef(la: float, lo: float, hh: float) -> tuple[float, float, float]:
+        s = math.sin(la)
+        r_n = A_M / math.sqrt(1.0 - E2 * s * s)
+        c = (r_n + hh) * math.cos(la)
+        return c * math.cos(lo), c * math.sin(lo), (r_n * (1.0 - E2) + hh) * s
+
+    x1, y1, z1 = ecef(lat, lon, h)
+    x0, y0, z0 = ecef(lat0, lon0, h0)
+    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+    sl, cl, so, co = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
+    return (-sl * co * dx - sl * so * dy + cl * dz, -so * dx + co * dy, -cl * co * dx - cl * so * dy - sl * dz)
 
 
 def ned_to_llh(ned: Array, llh0: Array) -> Array:

@@ -108,9 +108,8 @@ class NavState:
 # --- float helpers --------------------------------------------------------------------------
 
 
-def _rates(lat: float, h: float, vn: float, ve: float) -> tuple[float, float, float, float, float, float]:
-    """(omega_ie_n, omega_en_n) as 6 floats (Groves 2.123, 5.44)."""
-    rm, rn = radii(lat)
+def _rates(lat: float, h: float, vn: float, ve: float, rm: float, rn: float) -> tuple[float, float, float, float, float, float]:
+    """(omega_ie_n, omega_en_n) as 6 floats (Groves 2.123, 5.44); ``rm``, ``rn`` the radii at ``lat``."""
     cl, sl = math.cos(lat), math.sin(lat)
     return (
         _WIE * cl,
@@ -125,7 +124,7 @@ def _rates(lat: float, h: float, vn: float, ve: float) -> tuple[float, float, fl
 # --- increments -------------------------------------------------------------------------------
 
 
-def increment(imu_prev: ImuSample, imu_curr: ImuSample, b_g, b_a, average: bool = False) -> Increment:
+def increment(imu_prev: ImuSample, imu_curr: ImuSample, b_g: Array, b_a: Array, average: bool = False) -> Increment:
     """Increments over ``[imu_prev.t_s, imu_curr.t_s]`` with the biases removed.
 
     ``average=False`` (samples are instantaneous values): trapezoid of the two samples.
@@ -136,8 +135,8 @@ def increment(imu_prev: ImuSample, imu_curr: ImuSample, b_g, b_a, average: bool 
     o0, o1, f0, f1 = imu_prev.omega_ib_b, imu_curr.omega_ib_b, imu_prev.f_ib_b, imu_curr.f_ib_b
     if average:
         o0, f0 = o1, f1
-    bg0, bg1, bg2 = float(b_g[0]), float(b_g[1]), float(b_g[2])
-    ba0, ba1, ba2 = float(b_a[0]), float(b_a[1]), float(b_a[2])
+    bg0, bg1, bg2 = b_g.tolist()
+    ba0, ba1, ba2 = b_a.tolist()
     h = 0.5 * dt
     return Increment(
         dt,
@@ -149,15 +148,35 @@ def increment(imu_prev: ImuSample, imu_curr: ImuSample, b_g, b_a, average: bool 
 # --- mechanisation ----------------------------------------------------------------------------
 
 
+def _vel_increment(fn0: float, fn1: float, fn2: float, dt: float, lat: float, h: float, vn: float, ve: float,
+                   vd: float, rm: float, rn: float) -> tuple[float, float, float]:  # fmt: skip
+    """The n-frame velocity increment over ``dt`` of the specific-force increment ``C_bn dv_fb``
+    (``fn``), with the rates, gravity and Coriolis at (``lat``, ``h``, ``v``); ``rm``, ``rn`` the
+    radii there (Shin 2001 eq. 2.49-2.53)."""
+    ie0, ie1, ie2, en0, en1, en2 = _rates(lat, h, vn, ve, rm, rn)
+    # (I - [zeta/2 x]) C_bn dv_fb, zeta = (w_ie + w_en) dt
+    z0, z1, z2 = 0.5 * dt * (ie0 + en0), 0.5 * dt * (ie1 + en1), 0.5 * dt * (ie2 + en2)
+    dn0 = fn0 - (z1 * fn2 - z2 * fn1)
+    dn1 = fn1 - (z2 * fn0 - z0 * fn2)
+    dn2 = fn2 - (z0 * fn1 - z1 * fn0)
+    # gravity and Coriolis: g - (2 w_ie + w_en) x v
+    w0, w1, w2 = 2 * ie0 + en0, 2 * ie1 + en1, 2 * ie2 + en2
+    g = normal_gravity(lat, h)
+    dn0 += -(w1 * vd - w2 * ve) * dt
+    dn1 += -(w2 * vn - w0 * vd) * dt
+    dn2 += (g - (w0 * ve - w1 * vn)) * dt
+    return dn0, dn1, dn2
+
+
 def mechanise(state: NavState, inc_prev: Increment, inc: Increment, t_s: float | None = None) -> NavState:
     """One mechanisation step over ``inc`` (KF-GINS insMech); ``inc_prev`` is the previous interval.
 
     The new state is stamped ``t_s`` (default ``state.t_s + inc.dt_s``).
     """
     dt = inc.dt_s
-    lat, lon, h = float(state.llh[0]), float(state.llh[1]), float(state.llh[2])
-    vn, ve, vd = float(state.v_n[0]), float(state.v_n[1]), float(state.v_n[2])
-    q = (float(state.q_bn[0]), float(state.q_bn[1]), float(state.q_bn[2]), float(state.q_bn[3]))
+    lat, lon, h = state.llh.tolist()
+    vn, ve, vd = state.v_n.tolist()
+    q = tuple(state.q_bn.tolist())
     t0, t1, t2 = inc.dtheta
     v0, v1, v2 = inc.dvel
     p0, p1, p2 = inc_prev.dtheta
@@ -174,28 +193,13 @@ def mechanise(state: NavState, inc_prev: Increment, inc: Increment, t_s: float |
     fn1 = C[1][0] * fb0 + C[1][1] * fb1 + C[1][2] * fb2
     fn2 = C[2][0] * fb0 + C[2][1] * fb1 + C[2][2] * fb2
 
-    def vel_increment(lat_: float, h_: float, vn_: float, ve_: float, vd_: float) -> tuple[float, float, float]:
-        ie0, ie1, ie2, en0, en1, en2 = _rates(lat_, h_, vn_, ve_)
-        # (I - [zeta/2 x]) C_bn dv_fb, zeta = (w_ie + w_en) dt
-        z0, z1, z2 = 0.5 * dt * (ie0 + en0), 0.5 * dt * (ie1 + en1), 0.5 * dt * (ie2 + en2)
-        dn0 = fn0 - (z1 * fn2 - z2 * fn1)
-        dn1 = fn1 - (z2 * fn0 - z0 * fn2)
-        dn2 = fn2 - (z0 * fn1 - z1 * fn0)
-        # gravity and Coriolis: g - (2 w_ie + w_en) x v
-        w0, w1, w2 = 2 * ie0 + en0, 2 * ie1 + en1, 2 * ie2 + en2
-        g = normal_gravity(lat_, h_)
-        dn0 += -(w1 * vd_ - w2 * ve_) * dt
-        dn1 += -(w2 * vn_ - w0 * vd_) * dt
-        dn2 += (g - (w0 * ve_ - w1 * vn_)) * dt
-        return dn0, dn1, dn2
-
     # first pass at the previous epoch, then at the extrapolated mid-interval (KF-GINS)
-    d0, d1, d2 = vel_increment(lat, h, vn, ve, vd)
-    mvn, mve, mvd = vn + 0.5 * d0, ve + 0.5 * d1, vd + 0.5 * d2
     rm, rn = radii(lat)
+    d0, d1, d2 = _vel_increment(fn0, fn1, fn2, dt, lat, h, vn, ve, vd, rm, rn)
+    mvn, mve, mvd = vn + 0.5 * d0, ve + 0.5 * d1, vd + 0.5 * d2
     mlat = lat + 0.5 * dt * mvn / (rm + h)
     mh = h - 0.5 * dt * mvd
-    d0, d1, d2 = vel_increment(mlat, mh, mvn, mve, mvd)
+    d0, d1, d2 = _vel_increment(fn0, fn1, fn2, dt, mlat, mh, mvn, mve, mvd, *radii(mlat))
     nvn, nve, nvd = vn + d0, ve + d1, vd + d2
 
     # position: mid-point rule
@@ -208,7 +212,7 @@ def mechanise(state: NavState, inc_prev: Increment, inc: Increment, t_s: float |
     nh = h - dt * mvd
 
     # attitude: n-frame rotation at mid-interval and coning-corrected body rotation
-    ie0, ie1, ie2, en0, en1, en2 = _rates(mlat, mh, mvn, mve)
+    ie0, ie1, ie2, en0, en1, en2 = _rates(mlat, mh, mvn, mve, rm_m, rn_m)
     q_nn = rotvec_to_quat_floats(-(ie0 + en0) * dt, -(ie1 + en1) * dt, -(ie2 + en2) * dt)
     c0 = t0 + (p1 * t2 - p2 * t1) / 12.0
     c1 = t1 + (p2 * t0 - p0 * t2) / 12.0

@@ -125,7 +125,7 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
         t_s = float(t_s)
         w = (float(omega_ib_b[0]), float(omega_ib_b[1]), float(omega_ib_b[2]))
         f = (float(f_ib_b[0]), float(f_ib_b[1]), float(f_ib_b[2]))
-        if not all(math.isfinite(x) for x in (t_s, *w, *f)):
+        if not (math.isfinite(t_s) and math.isfinite(w[0] + w[1] + w[2] + f[0] + f[1] + f[2])):  # a nan or an inf in the sum
             self._health.count("imu_bad")
             return
         prev = self._imu_prev
@@ -228,6 +228,11 @@ class Navigator(Initialisation, MountingEstimation, GnssAiding, OdometerAiding, 
     @property
     def C_bv(self) -> Array:
         return self._C_bv.copy()
+
+    @property
+    def C_bv_rows(self) -> list[list[float]]:
+        """:attr:`C_bv` as nested Python lists (the per-sample paths work on floats)."""
+        return self._C_bv.tolist()
 
     @property
     def health(self) -> NavHealth:

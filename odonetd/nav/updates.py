@@ -89,12 +89,14 @@ def wheel_forward_speed(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array,
     """The forward row of :func:`wheel_velocity_v`: the wheel point's forward speed and its Jacobian (19,)."""
     v_v, c_nv, att, l_bg, m_mu = _wheel_velocity_parts(v_n, C_bn, C_bv, omega_nb_b, lever_v)
     h = np.zeros(ekf.N)
-    h[ekf.VEL] = c_nv[0]
-    h[ekf.ATT] = att[0]
-    if l_bg is not None:
-        h[ekf.BG] = l_bg[0]
+    h[_VEL_ATT_BG] = (*c_nv[0], *att[0], *(l_bg[0] if l_bg is not None else (0.0, 0.0, 0.0)))
     h[ekf.MOUNT] = m_mu[0]
     return v_v[0], h
+
+
+# the velocity, attitude and gyro bias blocks, contiguous in the error state: one assignment
+_VEL_ATT_BG = slice(ekf.VEL.start, ekf.BG.stop)
+assert ekf.VEL.stop == ekf.ATT.start and ekf.ATT.stop == ekf.BG.start
 
 
 def _wheel_velocity_parts(v_n: Array, C_bn: Array, C_bv: Array, omega_nb_b: Array, lever_v: Array):

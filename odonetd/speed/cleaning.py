@@ -170,6 +170,20 @@ def compensate(
     return w @ C.T, f @ C.T
 
 
+def compensate_sample(
+    omega_ib_b, f_ib_b, gyro_bias_b, accel_bias_b, C_bv_rows
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """:func:`compensate` for one sample on Python floats (the daemon's per-sample path: numpy's
+    per-call cost is most of the work on 3-vectors). Every argument is a sequence of three floats;
+    ``C_bv_rows`` the three rows of the mounting to apply (:func:`strip_roll`'s where the roll is
+    left in)."""
+    w0, w1, w2 = omega_ib_b[0] - gyro_bias_b[0], omega_ib_b[1] - gyro_bias_b[1], omega_ib_b[2] - gyro_bias_b[2]
+    f0, f1, f2 = f_ib_b[0] - accel_bias_b[0], f_ib_b[1] - accel_bias_b[1], f_ib_b[2] - accel_bias_b[2]
+    (a, b, c), (d, e, g), (h, i, j) = C_bv_rows
+    return ((a * w0 + b * w1 + c * w2, d * w0 + e * w1 + g * w2, h * w0 + i * w1 + j * w2),
+            (a * f0 + b * f1 + c * f2, d * f0 + e * f1 + g * f2, h * f0 + i * f1 + j * f2))  # fmt: skip
+
+
 def stack_channels(omega_v: np.ndarray, f_v: np.ndarray) -> np.ndarray:
     """(N, 6) float32 rows in :data:`CHANNELS` order from (N, 3) rates and (N, 3) forces."""
     return np.concatenate([np.atleast_2d(omega_v), np.atleast_2d(f_v)], axis=1).astype(np.float32)

@@ -71,13 +71,13 @@ class PseudoOdometer:
         self._last_t = -math.inf
         self._skipped = self.stride - 1
 
-    def push(self, t_s: float, omega_v: np.ndarray, f_v: np.ndarray) -> PseudoOdoOutput | None:
-        """Add one compensated sample (rad/s, m/s^2, vehicle FRD); an output where the network ran on it
-        (every ``network_stride``-th sample once the window is full), else None."""
+    def push(self, t_s: float, omega_v, f_v) -> PseudoOdoOutput | None:
+        """Add one compensated sample (rad/s, m/s^2, vehicle FRD; three values each); an output where
+        the network ran on it (every ``network_stride``-th sample once the window is full), else None."""
         c = self.counters
         c.samples += 1
-        w0, w1, w2 = omega_v.tolist()
-        f0, f1, f2 = f_v.tolist()
+        w0, w1, w2 = omega_v
+        f0, f1, f2 = f_v
         if not (math.isfinite(t_s) and math.isfinite(w0 + w1 + w2 + f0 + f1 + f2)):  # a nan or an inf in the sum
             c.bad_samples += 1
             self.window.reset()

@@ -134,3 +134,17 @@ def test_increment_conventions():
     assert av.dtheta[0] == pytest.approx(0.3 * 0.02) and av.dvel[0] == pytest.approx(3.0 * 0.02)
     m = a.interpolate(b, 0.005)
     assert m.omega_ib_b[0] == pytest.approx(0.15) and m.t_s == 0.005
+
+
+def test_the_ned_offset_is_the_ecef_difference_in_the_origins_ned_frame():
+    """earth.llh_to_ned (and its one-point float form ned_offset, the GNSS screen's) against the
+    ECEF difference rotated by C_ne^T, for points metres to a hundred kilometres apart."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        o = np.array((rng.uniform(-1.4, 1.4), rng.uniform(-3.0, 3.0), rng.uniform(-100.0, 3000.0)))
+        p = o + np.array((rng.normal(0.0, 1e-2), rng.normal(0.0, 1e-2), rng.normal(0.0, 100.0))) * rng.choice((1e-4, 1.0))
+        want = earth.C_ne(o[0], o[1]).T @ (earth.llh_to_ecef(p) - earth.llh_to_ecef(o))
+        assert np.allclose(earth.ned_offset(*p.tolist(), *o.tolist()), want, rtol=1e-12, atol=1e-6)
+        assert np.allclose(earth.llh_to_ned(p, o), want, rtol=1e-12, atol=1e-6)
+    pts = o + rng.normal(0.0, 1e-4, (4, 3))
+    assert earth.llh_to_ned(pts, o).shape == (4, 3)

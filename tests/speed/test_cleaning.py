@@ -10,6 +10,7 @@ from odonetd.speed.cleaning import (
     CHANNELS,
     CleaningError,
     compensate,
+    compensate_sample,
     resample,
     resample_response,
     stack_channels,
@@ -89,6 +90,17 @@ def test_compensate_recovers_vehicle_frame_vectors():
     assert x.shape == (200, len(CHANNELS)) and x.dtype == np.float32
     with pytest.raises(CleaningError):
         compensate(w_b, f_b, bg, ba, np.eye(2))
+
+
+def test_one_sample_on_floats_is_the_compensation_of_the_arrays():
+    """compensate_sample (the daemon's per-sample path) computes compensate's vectors on floats."""
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        C_bv = euler_to_dcm(rng.uniform(-np.pi, np.pi, 3))
+        w_b, f_b, bg, ba = rng.normal(size=3), rng.normal(size=3) * 9.8, rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.1
+        w, f = compensate(w_b, f_b, bg, ba, C_bv)
+        ws, fs = compensate_sample(tuple(w_b.tolist()), tuple(f_b.tolist()), bg.tolist(), ba.tolist(), C_bv.tolist())
+        assert np.allclose(ws, w, rtol=0, atol=1e-15) and np.allclose(fs, f, rtol=0, atol=1e-14)
 
 
 def test_without_roll_only_pitch_and_heading_are_applied():
