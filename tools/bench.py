@@ -31,7 +31,9 @@ Figures:
   thread's CPU time, which leaves out the time the process was not running on a loaded machine),
   and the max of one carrying UBX bytes; ``max_us`` / ``max_cpu_us`` the worst IMU one over all.
 
-The model is the shipped ``models/odonet.onnx`` unless ``--onnx``/``--card`` name another.
+The replays build their core, then settle the heap as ``odonetd run`` does once started
+(:func:`odonetd.daemon.settle_heap`: what exists is collected or frozen). The model is the shipped
+``models/odonet.onnx`` unless ``--onnx``/``--card`` name another.
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ sys.path.insert(0, str(REPO))
 
 from odonetd.config import config_from_mapping  # noqa: E402
 from odonetd.core import ProcessingCore, load_model  # noqa: E402
+from odonetd.daemon import settle_heap  # noqa: E402
 from odonetd.io.demo import ANTENNA_FROM_IMU_V, IMU_FROM_AXLE_V, MOUNTING_DEG, ensure_demo_drive  # noqa: E402
 from odonetd.recorder import read_recording  # noqa: E402
 
@@ -73,6 +76,7 @@ def cfg_mapping(onnx: Path, card: Path) -> dict:
 def bench_core(records, onnx: Path, card: Path) -> dict:
     cfg = config_from_mapping(cfg_mapping(onnx, card))
     core = ProcessingCore(cfg, load_model(cfg))
+    settle_heap()  # as the daemon does once started
     per: list[float] = []
     n_imu = 0
     t0 = time.perf_counter()
@@ -102,6 +106,7 @@ def bench_worst(paths: list[Path], onnx: Path, card: Path) -> dict:
     for path in paths:
         cfg = config_from_mapping({"speed": {"model": {"onnx_path": str(onnx), "card_path": str(card)}}})
         core = ProcessingCore(cfg, load_model(cfg))
+        settle_heap()  # as the daemon does once started
         imu_us: list[float] = []
         imu_cpu_us: list[float] = []
         gnss_max = 0.0

@@ -62,6 +62,7 @@ STAGES = (
     ("navigator solution", "odonetd.nav.navigator", "Navigator.solution.fget"),
     ("navigator speed solution", "odonetd.nav.navigator", "Navigator.speed_solution.fget"),
     ("cleaning", "odonetd.core", "compensate"),
+    ("cleaning", "odonetd.core", "compensate_sample"),  # the per-sample form, where the tree has it
     ("pseudo-odometer (window+network+post-filter)", "odonetd.speed.pseudo_odometer", "PseudoOdometer.push"),
     ("network (onnxruntime)", "odonetd.speed.model", "OdoNetModel.predict"),
     ("wheel line", "odonetd.speed.wheel_line", "WheelLine.push"),
@@ -261,7 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     acc: dict[str, float] = {}
     install(acc)
     wall, n = replay(records, new_core(onnx, card))
-    rows = [(name, acc[name] / n * 1e6) for name, *_ in STAGES if name in acc]
+    names = dict.fromkeys(name for name, *_ in STAGES)  # in order, a stage timed by two functions once
+    rows = [(name, acc[name] / n * 1e6) for name in names if name in acc]
     rows.append(("other (core glue, outputs, replay loop)", (wall - sum(acc.values())) / n * 1e6))
     out = {"samples": n, "total_us_per_sample": round(wall / n * 1e6, 1),
            "stages_us_per_sample": {k: round(v, 1) for k, v in rows}}
