@@ -5,6 +5,7 @@
     python tools/bench_profile.py --cprofile 25    # the cProfile top 25 by own time instead
     python tools/bench_profile.py --cprofile 40 --slowest 97 --sort cumtime   # only the samples above the p97
     python tools/bench_profile.py --classes        # thread CPU per kind of sample, and which make the p99
+    python tools/bench_profile.py --replay-cpu 3   # thread CPU per sample of 3 replays, no timers
 
 The replay is that of ``tools/bench.py`` (the demo drive's recording through
 ``ProcessingCore.feed``). Stages are timed by wrapping the functions that implement them with
@@ -12,6 +13,10 @@ The replay is that of ``tools/bench.py`` (the demo drive's recording through
 covariance propagation that an update's first use of P runs, is timed as itself and not as its
 caller), so the rows add up to the total. A stage whose function does not exist in the tree being measured is
 left out. Figures are microseconds per IMU sample (total over the replay / IMU samples).
+
+``--replay-cpu N``: N replays, each through a fresh core and without the stage timers; the thread
+CPU per IMU sample of each and their minimum (on a machine whose speed drifts, alternate the trees
+compared and take the minimum of each round).
 
 ``--classes``: the IMU samples sorted by the heavy work each carried (a GNSS update, a wheel-line
 spectrum, k evidence or search block, the 1 Hz status frames; "plain" none of it), their thread CPU
@@ -224,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="thread CPU per kind of IMU sample (and which kinds make the p99) instead of the stage table")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--cpu", action="store_true", help="this thread's CPU time instead of wall time (a loaded machine)")
+    ap.add_argument("--replay-cpu", type=int, default=0, metavar="N",
+                    help="N replays without the stage timers (a fresh core each): their thread CPU per IMU sample")
     args = ap.parse_args(argv)
     global CLOCK
     if args.cpu:
@@ -236,6 +243,12 @@ def main(argv: list[str] | None = None) -> int:
     records = list(read_recording(rec))
     if args.classes:
         print_classes(sample_costs(records, onnx, card, classes=True))
+        return 0
+    if args.replay_cpu:
+        CLOCK = time.thread_time
+        per = [1e6 * t / n for t, n in (replay(records, new_core(onnx, card)) for _ in range(args.replay_cpu))]
+        print(json.dumps({"replay_cpu_us_per_sample": [round(x, 1) for x in per], "min": round(min(per), 1)}) if args.json
+              else f"replay CPU per IMU sample, {len(per)} replays: {', '.join(f'{x:.1f}' for x in per)} us (min {min(per):.1f})")
         return 0
     if args.cprofile:
         only = slowest_records(records, onnx, card, args.slowest) if args.slowest else None

@@ -73,15 +73,17 @@ def omega_en_n(lat_rad: float, h_m: float, v_n: Array) -> Array:
 
 
 def llh_to_ecef(llh: Array) -> Array:
-    lat, lon, h = llh
-    _, R_N = radii(lat)
-    return np.array(
-        [
-            (R_N + h) * np.cos(lat) * np.cos(lon),
-            (R_N + h) * np.cos(lat) * np.sin(lon),
-            (R_N * (1.0 - E2) + h) * np.sin(lat),
-        ]
-    )
+    """ECEF position of a geodetic one (Groves 2.112)."""
+    lat, lon, h = np.asarray(llh, dtype=float).tolist()
+    return np.array(_ecef(lat, lon, h))
+
+
+def _ecef(lat: float, lon: float, h: float) -> tuple[float, float, float]:
+    """:func:`llh_to_ecef` on Python floats."""
+    s = math.sin(lat)
+    r_n = A_M / math.sqrt(1.0 - E2 * s * s)  # R_N of radii()
+    c = (r_n + h) * math.cos(lat)
+    return c * math.cos(lon), c * math.sin(lon), (r_n * (1.0 - E2) + h) * s
 
 
 def ecef_to_llh(r_e: Array) -> Array:
@@ -121,14 +123,8 @@ def llh_to_ned(llh: Array, llh0: Array) -> Array:
 def ned_offset(lat: float, lon: float, h: float, lat0: float, lon0: float, h0: float) -> tuple[float, float, float]:
     """:func:`llh_to_ned` of one point on Python floats: the ECEF difference (:func:`llh_to_ecef`)
     resolved in the NED frame at the origin (``C_ne^T``, :func:`C_ne`)."""
-    def ecef(la: float, lo: float, hh: float) -> tuple[float, float, float]:
-        s = math.sin(la)
-        r_n = A_M / math.sqrt(1.0 - E2 * s * s)
-        c = (r_n + hh) * math.cos(la)
-        return c * math.cos(lo), c * math.sin(lo), (r_n * (1.0 - E2) + hh) * s
-
-    x1, y1, z1 = ecef(lat, lon, h)
-    x0, y0, z0 = ecef(lat0, lon0, h0)
+    x1, y1, z1 = _ecef(lat, lon, h)
+    x0, y0, z0 = _ecef(lat0, lon0, h0)
     dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
     sl, cl, so, co = math.sin(lat0), math.cos(lat0), math.sin(lon0), math.cos(lon0)
     return (-sl * co * dx - sl * so * dy + cl * dz, -so * dx + co * dy, -cl * co * dx - cl * so * dy - sl * dz)
