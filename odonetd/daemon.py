@@ -549,9 +549,9 @@ def run_daemon(cfg: Config, config_path: Path | None = None) -> int:
 def settle_heap() -> None:
     """Once started (the modules imported, the model loaded, the core built): collect, then move
     every object left into the garbage collector's permanent generation (``gc.freeze``). They live
-    as long as the process; without this each full collection scans them all, tens of thousands of
-    objects, a pause of milliseconds on the sample it falls on (docs/performance.md); the
-    collections while running then scan only what the processing made."""
+    as long as the process; without this each full collection scans them all, a pause on the
+    sample it falls on (docs/performance.md); the collections while running then scan only what
+    the processing made."""
     gc.collect()
     gc.freeze()
 

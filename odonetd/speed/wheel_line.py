@@ -59,8 +59,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-import numpy.fft  # noqa: F401  numpy loads these on first use: here at start-up, not on a sample of the
-import numpy.ma  # noqa: F401  drive (the first spectrum; np.median's NaN check), 10-60 ms each
+import numpy.fft  # noqa: F401  numpy loads these on first use: here at start-up, not on the sample of
+import numpy.ma  # noqa: F401  the drive that first needs them (the first spectrum; np.median's NaN check)
 
 from odonetd.nav.navigator import SpeedTrack
 from odonetd.speed.cleaning import N_CHANNELS
